@@ -1,0 +1,12 @@
+# Runtime shared by every SPOT-Occ config: mmdet3d's defaults plus the plugin import.
+_base_ = ['mmdet3d::_base_/default_runtime.py']
+
+custom_imports = dict(imports=['projects.spot_occ'], allow_failed_imports=False)
+
+default_hooks = dict(
+    logger=dict(type='LoggerHook', interval=50),
+    checkpoint=dict(type='CheckpointHook', interval=1, max_keep_ckpts=3),
+    # mmdet3d's Det3DVisualizationHook draws boxes/points, not occupancy: tools/visualize.py does.
+    visualization=None)
+# nccl on GPU clusters; tools/train.py switches to gloo (and logs it) on machines without CUDA.
+env_cfg = dict(dist_cfg=dict(backend='nccl'))

@@ -1,0 +1,3 @@
+from .sparse_voxels import SparseVoxels
+
+__all__ = ['SparseVoxels']

@@ -1,0 +1,74 @@
+"""Each compatibility fix of projects/spot_occ/compat.py, with a test that fails without it."""
+import os
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+import torch
+
+import projects.spot_occ  # noqa: F401  (applies the fixes)
+from projects.spot_occ import compat
+from tests.conftest import REPO_ROOT
+
+
+def test_spconv_backward_on_cpu():
+    spconv = pytest.importorskip('spconv.pytorch')
+    conv = spconv.SubMConv3d(3, 4, kernel_size=3, indice_key='subm')
+    indices = torch.tensor([[0, 1, 1, 1], [0, 1, 2, 1], [0, 3, 3, 2]], dtype=torch.int32)
+    feats = torch.randn(3, 3, requires_grad=True)
+    out = conv(spconv.SparseConvTensor(feats, indices, [5, 5, 5], batch_size=1))
+    out.features.sum().backward()
+    assert feats.grad is not None and feats.grad.abs().sum() > 0
+    assert conv.weight.grad is not None
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason='the unguarded call works with CUDA')
+def test_unguarded_stream_call_fails_on_cpu_torch():
+    # What spconv does without the fix: this is the call the guard replaces.
+    with pytest.raises((AssertionError, RuntimeError)):
+        torch.cuda.current_stream()
+    assert compat.guarded_current_stream() == 0
+
+
+def test_resume_checkpoint_with_numpy_state(tmp_path):
+    from mmengine.runner import load_checkpoint
+    from mmengine.runner.checkpoint import _load_checkpoint, save_checkpoint
+    model = torch.nn.Linear(2, 2)
+    path = str(tmp_path / 'ckpt.pth')
+    # mmengine writes numpy objects (seeds, message hub buffers) into every checkpoint
+    save_checkpoint(dict(state_dict=model.state_dict(), meta=dict(seed=np.int64(3),
+                                                                   hist=np.zeros(3))), path)
+    ckpt = _load_checkpoint(path, map_location='cpu')
+    assert ckpt['meta']['seed'] == 3
+    load_checkpoint(torch.nn.Linear(2, 2), path, map_location='cpu')
+
+
+def test_init_dist_pytorch_on_cpu_with_gloo():
+    script = textwrap.dedent("""
+        import projects.spot_occ
+        import torch.distributed as dist
+        from mmengine.dist import init_dist
+        init_dist('pytorch', backend='gloo')
+        assert dist.get_world_size() == 1 and dist.get_backend() == 'gloo'
+        from mmengine.model.wrappers import MMDistributedDataParallel
+        import torch
+        ddp = MMDistributedDataParallel(module=torch.nn.Linear(2, 2), device_ids=[0])
+        print('ok', type(ddp).__name__)
+    """)
+    env = dict(os.environ, RANK='0', LOCAL_RANK='0', WORLD_SIZE='1', MASTER_ADDR='127.0.0.1',
+               MASTER_PORT=str(28500 + os.getpid() % 1000), PYTHONPATH=REPO_ROOT)
+    proc = subprocess.run([sys.executable, '-c', script], env=env, capture_output=True,
+                          text=True, timeout=120, cwd=REPO_ROOT)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert 'ok MMDistributedDataParallel' in proc.stdout
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason='nccl is valid with CUDA')
+def test_nccl_without_cuda_is_a_clear_error(monkeypatch):
+    from mmengine.dist.utils import _init_dist_pytorch
+    monkeypatch.setenv('RANK', '0')
+    monkeypatch.setenv('LOCAL_RANK', '0')
+    with pytest.raises(RuntimeError, match='gloo'):
+        _init_dist_pytorch('nccl')

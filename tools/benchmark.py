@@ -1,0 +1,26 @@
+"""Benchmarks that print measured numbers (medians over repeats, peak memory, ratios).
+
+    python tools/benchmark.py head  [--mode inference|train] [--active-fraction 0.5] [--json PATH]
+    python tools/benchmark.py model CONFIG [--checkpoint CKPT] [--samples N] [--device cpu|cuda]
+
+Each mode lives in tools/benchmarks/<mode>.py with a ``main(argv)``; ``--help`` after the mode
+lists its options.
+"""
+import importlib
+import sys
+
+from _launch import REPO_ROOT  # noqa: F401  (puts the repo root on sys.path)
+
+MODES = ('head', 'model')
+
+
+def main(argv=None):
+    argv = sys.argv[1:] if argv is None else argv
+    if not argv or argv[0] not in MODES:
+        raise SystemExit(f'usage: tools/benchmark.py {{{",".join(MODES)}}} [options]\n{__doc__}')
+    module = importlib.import_module(f'tools.benchmarks.{argv[0]}')
+    return module.main(argv[1:])
+
+
+if __name__ == '__main__':
+    main()
