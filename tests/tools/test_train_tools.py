@@ -69,6 +69,7 @@ def test_dist_train_two_gloo_processes(tmp_path):
     if not torch.cuda.is_available():
         assert 'distributed backend nccl -> gloo' in log
     assert "'backend': 'gloo'" in log or torch.cuda.is_available()
-    assert 'World size: 2' in log
+    assert 'Distributed training: True' in log
+    assert 'world_size: 2.0000' in log
     # 16 samples over 2 ranks x batch 2: the 4 iterations consume 16 samples in total
     assert checkpoint_iter(str(tmp_path / 'iter_4.pth')) == 4

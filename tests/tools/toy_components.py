@@ -38,7 +38,9 @@ class ToyLinearModel(BaseModel):
         pred = self.linear(inputs)
         if mode == 'loss':
             target = torch.stack(data_samples) if isinstance(data_samples, list) else data_samples
-            return dict(loss=((pred - target)**2).mean())
+            # logged beside the loss, so tests can see how many processes trained
+            world_size = torch.distributed.get_world_size() if torch.distributed.is_initialized() else 1
+            return dict(loss=((pred - target)**2).mean(), world_size=torch.tensor(float(world_size)))
         if mode == 'predict':
             target = torch.stack(data_samples) if isinstance(data_samples, list) else data_samples
             return [dict(pred=p, target=t) for p, t in zip(pred, target)]

@@ -1,0 +1,119 @@
+"""SemanticKITTI semantic scene completion dataset (camera image_2, velodyne frame grid).
+
+Layout: ``{data_root}/sequences/XX/{image_2/NNNNNN.png, calib.txt, velodyne/NNNNNN.bin,
+voxels/NNNNNN.label, voxels/NNNNNN.invalid}``. Labels exist for every 5th frame only, so a
+labelled split indexes the frames that have a ``.label``; the test split indexes images.
+
+Glossary: N cameras (1).
+"""
+import glob
+import os.path as osp
+from typing import Dict, List, Optional, Sequence
+
+import numpy as np
+from mmdet3d.registry import DATASETS
+
+from .base_occ_dataset import BaseOccDataset
+from .class_names import KITTI_OCC_CLASSES, KITTI_SPLITS
+from .io import read_kitti_calib
+
+
+def _sequence_frames(data_root: str, sequence: str, with_labels: bool) -> List[str]:
+    seq_dir = osp.join(data_root, 'sequences', sequence)
+    if not osp.isdir(seq_dir):
+        raise FileNotFoundError(f'{seq_dir}: sequence directory not found')
+    pattern = ('voxels', '*.label') if with_labels else ('image_2', '*.png')
+    files = sorted(glob.glob(osp.join(seq_dir, *pattern)))
+    return [osp.splitext(osp.basename(path))[0] for path in files]
+
+
+def scan_semantickitti(data_root: str, sequences: Sequence[str],
+                       with_labels: bool) -> List[Dict]:
+    """Index the frames of ``sequences`` that exist on disk.
+
+    Args:
+        data_root (str): the dataset root holding ``sequences/``.
+        sequences (Sequence[str]): sequence numbers, e.g. ``('08',)``.
+        with_labels (bool): index frames with a ``voxels/*.label`` (each must have its
+            ``.invalid``), else every ``image_2/*.png`` with no labels.
+
+    Returns:
+        list[dict]: infos with ``sequence``, ``frame_id``, paths relative to ``data_root``
+        (``img_path``, ``lidar_path``, ``occ_path``, ``occ_invalid_path``; the last two None
+        without labels) and the calibration ``P2``, ``Tr`` as (4, 4) float64.
+    """
+    infos = []
+    for sequence in sequences:
+        frames = _sequence_frames(data_root, sequence, with_labels)
+        if not frames:
+            continue
+        seq = osp.join('sequences', sequence)
+        calib = read_kitti_calib(osp.join(data_root, seq, 'calib.txt'))
+        for frame in frames:
+            occ_path = invalid_path = None
+            if with_labels:
+                occ_path = osp.join(seq, 'voxels', f'{frame}.label')
+                invalid_path = osp.join(seq, 'voxels', f'{frame}.invalid')
+                if not osp.isfile(osp.join(data_root, invalid_path)):
+                    raise FileNotFoundError(f'{osp.join(data_root, invalid_path)}: missing '
+                                            f'the invalid mask of {occ_path}')
+            infos.append(dict(sequence=sequence, frame_id=frame,
+                              img_path=osp.join(seq, 'image_2', f'{frame}.png'),
+                              lidar_path=osp.join(seq, 'velodyne', f'{frame}.bin'),
+                              occ_path=occ_path, occ_invalid_path=invalid_path,
+                              P2=calib['P2'], Tr=calib['Tr']))
+    return infos
+
+
+@DATASETS.register_module()
+class SemanticKittiOccDataset(BaseOccDataset):
+    """SemanticKITTI SSC frames, scanned from disk or read from a ``create_data`` info pkl.
+
+    The lidar frame is the velodyne frame (the frame of the voxel grid): ``cam2img`` = P2
+    as 4x4 (it holds a translation column), ``cam2lidar`` = inv(Tr), ``lidar2img`` = P2 @ Tr.
+    Each data info holds ``sequence``, ``frame_id``, ``img_paths`` (1), ``cam2img``,
+    ``cam2lidar``, ``lidar2img`` (1, 4, 4) float32, ``bda_matrix`` (4, 4) identity,
+    ``lidar_path``, ``occ_path`` and ``occ_invalid_path`` (None for the test split).
+
+    Args:
+        split (str): ``'train'``, ``'val'`` or ``'test'``; picks the sequences (KITTI_SPLITS)
+            and whether labels exist (not for test).
+        data_root (str): the dataset root. Defaults to 'data/semantickitti'.
+        ann_file (str): an info pkl from ``tools/create_data.py semantickitti``; '' scans the
+            split's sequences on disk. Defaults to ''.
+        sequences (Sequence[str], optional): overrides the split's sequences.
+            Defaults to None.
+        **kwargs: the arguments of :class:`BaseOccDataset`.
+    """
+
+    METAINFO = dict(classes=KITTI_OCC_CLASSES)
+
+    def __init__(self, *, split: str, data_root: str = 'data/semantickitti',
+                 ann_file: str = '', sequences: Optional[Sequence[str]] = None,
+                 **kwargs) -> None:
+        if split not in KITTI_SPLITS:
+            raise ValueError(f'SemanticKittiOccDataset: split must be one of '
+                             f'{list(KITTI_SPLITS)}, got {split!r}')
+        self.split = split
+        self.sequences = tuple(sequences) if sequences is not None else KITTI_SPLITS[split]
+        super().__init__(ann_file=ann_file, data_root=data_root, **kwargs)
+
+    def load_data_list(self) -> List[dict]:
+        if self.ann_file:
+            return super().load_data_list()
+        infos = scan_semantickitti(self.data_root, self.sequences, self.split != 'test')
+        return [self.parse_data_info(info) for info in infos]
+
+    def parse_data_info(self, info: Dict) -> Dict:
+        cam2img = np.asarray(info['P2'], dtype=np.float64)
+        lidar2cam = np.asarray(info['Tr'], dtype=np.float64)
+        optional = {key: None if info[key] is None else osp.join(self.data_root, info[key])
+                    for key in ('occ_path', 'occ_invalid_path')}
+        return dict(sequence=info['sequence'], frame_id=info['frame_id'],
+                    img_paths=[osp.join(self.data_root, info['img_path'])],
+                    cam_names=['image_2'],
+                    lidar_path=osp.join(self.data_root, info['lidar_path']),
+                    cam2img=cam2img[None].astype(np.float32),
+                    cam2lidar=np.linalg.inv(lidar2cam)[None].astype(np.float32),
+                    lidar2img=(cam2img @ lidar2cam)[None].astype(np.float32),
+                    bda_matrix=np.eye(4, dtype=np.float32), **optional)

@@ -1,0 +1,45 @@
+"""Load the N camera images of a sample.
+
+Glossary: N cameras, (H0, W0) original image size.
+"""
+from typing import Dict
+
+import cv2
+import numpy as np
+from mmcv.transforms import BaseTransform
+from mmdet3d.registry import TRANSFORMS
+
+
+@TRANSFORMS.register_module()
+class LoadMultiViewImages(BaseTransform):
+    """Read ``results['img_paths']`` as RGB uint8 images.
+
+    Adds ``img`` (list of N (H0, W0, 3) uint8 RGB arrays), ``ori_shape`` (list of N
+    ``(H0, W0)``) and ``img_aug_matrix`` (N, 4, 4) float32 identity, which the image
+    augmentation composes onto.
+
+    Args:
+        num_cameras (int): expected N (nuScenes 6, KITTI 1).
+    """
+
+    def __init__(self, *, num_cameras: int) -> None:
+        self.num_cameras = num_cameras
+
+    def transform(self, results: Dict) -> Dict:
+        paths = results['img_paths']
+        if len(paths) != self.num_cameras:
+            raise ValueError(f'LoadMultiViewImages: sample {results.get("sample_idx")} has '
+                             f'{len(paths)} images, expected {self.num_cameras}')
+        images = []
+        for path in paths:
+            bgr = cv2.imread(path, cv2.IMREAD_COLOR)
+            if bgr is None:
+                raise FileNotFoundError(f'{path}: image file missing or unreadable')
+            images.append(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
+        results['img'] = images
+        results['ori_shape'] = [image.shape[:2] for image in images]
+        results['img_aug_matrix'] = np.tile(np.eye(4, dtype=np.float32), (len(images), 1, 1))
+        return results
+
+    def __repr__(self) -> str:
+        return f'{self.__class__.__name__}(num_cameras={self.num_cameras})'

@@ -1,0 +1,50 @@
+"""The dataset base configs: variables, and every pipeline step and dataset builds."""
+import copy
+
+import numpy as np
+import pytest
+from mmengine.config import Config
+
+from projects.spot_occ.datasets import class_names, transforms
+
+CONFIGS = {
+    'configs/_base_/datasets/nus_occ.py': (class_names.NUSCENES_OCC_CLASSES, 6),
+    'configs/_base_/datasets/kitti_occ.py': (class_names.KITTI_OCC_CLASSES, 1),
+}
+
+
+@pytest.mark.parametrize('path', sorted(CONFIGS))
+def test_config_variables(path):
+    cfg = Config.fromfile(path)
+    names, num_cameras = CONFIGS[path]
+    assert tuple(cfg.class_names) == names and cfg.num_classes == len(names)
+    assert cfg.num_cameras == num_cameras
+    extent = np.subtract(cfg.point_cloud_range[3:], cfg.point_cloud_range[:3])
+    np.testing.assert_allclose(extent / np.array(cfg.occ_size), cfg.voxel_size)
+    assert cfg.val_evaluator == dict(type='OccupancyMetric', num_classes=len(names),
+                                     class_names=list(names))
+    for loader in ('train_dataloader', 'val_dataloader', 'test_dataloader'):
+        assert loader in cfg
+    assert cfg.train_dataloader.dataset.pipeline == cfg.train_pipeline
+
+
+@pytest.mark.parametrize('path', sorted(CONFIGS))
+def test_pipeline_steps_construct(path):
+    cfg = Config.fromfile(path)
+    for step in cfg.train_pipeline + cfg.test_pipeline:
+        step = copy.deepcopy(step)
+        getattr(transforms, step.pop('type'))(**step)
+
+
+@pytest.mark.parametrize('path', sorted(CONFIGS))
+def test_datasets_build_from_config(path):
+    # the mmdet3d registry imports mmdet3d.datasets, which needs pyquaternion
+    pytest.importorskip('pyquaternion', reason='mmdet3d.datasets needs pyquaternion')
+    from mmdet3d.registry import DATASETS
+    from mmengine.registry import DefaultScope
+    cfg = Config.fromfile(path)
+    with DefaultScope.overwrite_default_scope('mmdet3d'):
+        for loader in ('train_dataloader', 'val_dataloader'):
+            dataset_cfg = dict(cfg[loader].dataset, lazy_init=True)
+            dataset = DATASETS.build(dataset_cfg)
+            assert len(dataset.pipeline.transforms) == len(dataset_cfg['pipeline'])
