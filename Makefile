@@ -19,7 +19,7 @@ install: $(STAMP)
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
 
-$(STAMP): requirements.txt requirements/build.txt requirements/no-deps.txt setup.cfg setup.py | $(BIN)/python
+$(STAMP): requirements.txt requirements/build.txt requirements/no-deps.txt setup.py | $(BIN)/python
 	$(BIN)/pip install $(TORCH_SPEC)
 	$(BIN)/pip install -r requirements/build.txt
 	$(BIN)/pip install -r requirements.txt

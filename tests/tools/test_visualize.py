@@ -39,8 +39,7 @@ def test_render_3d_nearest_voxel_wins_from_above():
     grid[3, 3, 1] = 1  # below
     grid[3, 3, 4] = 2  # above: nearer to a camera looking straight down
     image = render_voxels_3d(grid, PALETTE, image_size=(50, 50), elevation=90.0)
-    uv, _, _ = project_points(np.array([[3.5, 3.5, 4.5]]), grid.shape, (50, 50),
-                              elevation=90.0)
+    uv, _, _ = project_points(np.array([[3.5, 3.5, 4.5]]), grid.shape, (50, 50), elevation=90.0)
     col, row = np.round(uv[0]).astype(int)
     pixel = image[row, col].astype(int)
     assert pixel[1] > 0 and pixel[0] == 0 and pixel[2] == 0  # green (class 2), not red

@@ -12,7 +12,7 @@ from mmdet3d.structures import Det3DDataSample
 
 REQUIRED_META_KEYS = ('cam2img', 'cam2lidar', 'lidar2img', 'img_aug_matrix', 'bda_matrix',
                       'sample_idx')
-EXTRA_META_KEYS = ('token', 'frame_id', 'sequence', 'ori_shape', 'img_paths', 'lidar_path',
+EXTRA_META_KEYS = ('token', 'scene_token', 'lidar_token', 'frame_id', 'sequence', 'ori_shape', 'img_paths', 'lidar_path',
                    'occ_path')
 _MATRIX_KEYS = ('cam2img', 'cam2lidar', 'lidar2img', 'img_aug_matrix', 'bda_matrix')
 

@@ -1,0 +1,4 @@
+"""Registered evaluation metrics."""
+from .occupancy_metric import OccupancyMetric
+
+__all__ = ['OccupancyMetric']
