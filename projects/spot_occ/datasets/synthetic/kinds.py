@@ -15,7 +15,7 @@ from typing import Dict, Tuple
 
 import numpy as np
 
-from ..class_names import IGNORE_INDEX, KITTI_OCC_CLASSES, NUSCENES_OCC_CLASSES
+from ..class_names import KITTI_OCC_CLASSES, NUSCENES_OCC_CLASSES
 
 # kind -> (RGB base colour, LiDAR reflectivity in [0, 1]).
 KIND_APPEARANCE: Dict[str, Tuple[Tuple[int, int, int], float]] = {

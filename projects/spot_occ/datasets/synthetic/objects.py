@@ -91,8 +91,7 @@ def build_thing(frame: StreetFrame, kind: str, s: float, t: float,
 
 
 def zone_position(layout: StreetLayout, rng: np.random.Generator, zone: str,
-                  s_range: Tuple[float, float], width: float) -> Tuple[float, float, float,
-                                                                      float]:
+                  s_range: Tuple[float, float], width: float) -> Tuple[float, ...]:
     """A random (s, t, yaw, bottom) in ``zone`` for a thing of the given width."""
     s = rng.uniform(*s_range)
     flip = float(rng.normal(0.0, 0.03))
@@ -105,12 +104,12 @@ def zone_position(layout: StreetLayout, rng: np.random.Generator, zone: str,
         edge = layout.road_edge(side)
         t = edge + side * layout.parking_width / 2 if zone == 'parking' else edge - side * 0.9
         return s, t, (np.pi if side == 1 else 0.0) + flip, 0.0
-    side = int(rng.choice(SIDES))
     if zone == 'terrain':
         side = SIDES[int(np.argmax(layout.terrain_width))]
         t = (layout.sidewalk_end(side) + layout.building_line(side)) / 2
         return s, t, flip, 0.0
     if zone == 'sidewalk':
+        side = int(rng.choice(SIDES))
         walk = layout.sidewalk_width[SIDES.index(side)]
         t = layout.curb(side) + side * rng.uniform(width / 2, max(walk - width / 2, width / 2))
         return s, t, rng.uniform(-np.pi, np.pi), CURB_HEIGHT
@@ -178,6 +177,8 @@ def sign_and_lights(frame: StreetFrame, layout: StreetLayout, rng: np.random.Gen
             if not layout.blocked_by_crossing(s, s) and placer.place(s, t, 0.8, 0.3):
                 break
         else:
+            if i == 0:
+                raise RuntimeError('synthetic/objects.py: no free sidewalk spot for a sign')
             continue
         height = rng.uniform(2.2, 2.8)
         prims.append(frame.cylinder('pole', s, t, 0.06, height, CURB_HEIGHT))

@@ -62,6 +62,23 @@ def _padded_codes(solid: np.ndarray) -> np.ndarray:
     return codes
 
 
+def _start_state(grid: GridSpec, origins: np.ndarray, dirs: np.ndarray, step: np.ndarray,
+                 strides: np.ndarray, t_max: float) -> list:
+    """DDA state of the rays that enter the grid: ray id, padded flat voxel, entry t, entry
+    face, next-boundary t (3 columns), boundary spacing t (3), flat step (3); all (A,)."""
+    t0, face0, valid, inv = _grid_entry(grid, origins, dirs)
+    rays = np.nonzero(valid & (t0 <= t_max))[0]
+    o, d, st, inv = origins[rays], dirs[rays], step[rays], inv[rays]
+    shape = np.asarray(grid.shape)
+    idx = np.clip(grid.point_to_index(o + d * t0[rays, None]), 0, shape - 1)  # (A, 3)
+    with np.errstate(invalid='ignore'):
+        boundary = grid.range_min + (idx + (st > 0)) * grid.voxel_size
+        t_next = np.where(st != 0, (boundary - o) * inv, np.inf)  # (A, 3)
+        t_delta = np.where(st != 0, grid.voxel_size * np.abs(inv), np.inf)  # (A, 3)
+    flat = (idx + 1) @ strides  # (A,) index into the padded grid
+    return [rays, flat, t0[rays], face0[rays], *t_next.T, *t_delta.T, *(st * strides).T]
+
+
 def cast_rays(solid: np.ndarray, grid: GridSpec, origins: np.ndarray, dirs: np.ndarray,
               t_max: float = np.inf, seen: Optional[np.ndarray] = None) -> RayHits:
     """March rays through the grid until the first solid voxel.
@@ -85,28 +102,21 @@ def cast_rays(solid: np.ndarray, grid: GridSpec, origins: np.ndarray, dirs: np.n
         raise ValueError(f'synthetic/raycast.py: solid {solid.shape} != grid {grid.shape}')
     dirs = np.asarray(dirs, np.float64).reshape(-1, 3)
     origins = np.broadcast_to(np.asarray(origins, np.float64), dirs.shape)
-    num, shape = dirs.shape[0], np.asarray(grid.shape)
-    t0, face0, valid, inv = _grid_entry(grid, origins, dirs)
     step = np.sign(dirs).astype(np.int64)  # (R, 3)
+    num = dirs.shape[0]
     hits = RayHits(np.full(num, np.inf), np.full((num, 3), -1, np.int64),
                    np.full(num, -1, np.int64), step)
-    rays = np.nonzero(valid & (t0 <= t_max))[0]
-    o, d, st = origins[rays], dirs[rays], step[rays]
-    idx = np.clip(grid.point_to_index(o + d * t0[rays, None]), 0, shape - 1)  # (A, 3)
-    with np.errstate(invalid='ignore'):
-        boundary = grid.range_min + (idx + (st > 0)) * grid.voxel_size
-        t_next = np.where(st != 0, (boundary - o) * inv[rays], np.inf)  # (A, 3)
-        t_delta = np.where(st != 0, grid.voxel_size * np.abs(inv[rays]), np.inf)  # (A, 3)
     codes = _padded_codes(solid)
     strides = np.array([codes.shape[1] * codes.shape[2], codes.shape[2], 1])
-    flat = (idx + 1) @ strides  # (A,) index into the padded grid
-    state = [rays, flat, t0[rays], face0[rays], *t_next.T, *t_delta.T, *(st * strides).T]
-    alive = np.ones(rays.size, bool)
-    codes_flat, seen_padded = codes.reshape(-1), np.zeros(codes.size, bool)
+    state = _start_state(grid, origins, dirs, step, strides, t_max)
+    alive = np.ones(state[0].size, bool)
+    codes_flat = codes.reshape(-1)
+    seen_padded = None if seen is None else np.zeros(codes.size, bool)
     while alive.any():
         rays, flat, t_cur, face = state[:4]
         code = codes_flat[flat]
-        seen_padded[flat] = True
+        if seen_padded is not None:
+            seen_padded[flat] = True
         done = alive & ((code != 0) | (t_cur > t_max))
         if done.any():
             hit = done & (code == 1) & (t_cur <= t_max)
@@ -119,7 +129,7 @@ def cast_rays(solid: np.ndarray, grid: GridSpec, origins: np.ndarray, dirs: np.n
                 for flat_step in state[10:]:
                     flat_step[done] = 0
         _advance(state)
-    if seen is not None:
+    if seen_padded is not None:
         seen |= seen_padded.reshape(codes.shape)[1:-1, 1:-1, 1:-1].reshape(-1)
     return hits
 

@@ -15,7 +15,8 @@ from typing import Optional, Sequence, Tuple
 
 import numpy as np
 
-from .kinds import IGNORE_INDEX, KIND_APPEARANCE, KINDS, DatasetProfile
+from ..class_names import IGNORE_INDEX
+from .kinds import KIND_APPEARANCE, KINDS, DatasetProfile
 from .primitives import GridSpec
 from .raycast import RayHits, cast_rays
 

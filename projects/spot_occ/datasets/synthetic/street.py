@@ -2,9 +2,11 @@
 
 Everything is planned in a *street frame* ``(s, t)``: ``s`` along the main road (the ego's
 driving direction), ``t`` to its left, the ego (LiDAR) at ``s = t = 0`` on the road.
-:class:`StreetFrame` turns street coordinates into lidar-frame primitives. A main road (with an
-optional parking lane and a raised traffic island), sidewalks, a terrain strip and a row of
-hollow buildings on each side; optionally a perpendicular crossing road with its own sidewalks.
+:class:`StreetFrame` turns street coordinates into lidar-frame primitives. A main road (with a
+parking lane and a raised traffic island), sidewalks, a terrain strip and a row of hollow
+buildings on each side, a parallel back road behind each row with a second row beyond it, and
+optionally a perpendicular crossing road with its own sidewalks. Buildings are shells (their
+inside is never observed, as in the real labels), which keeps the class statistics street-like.
 """
 from dataclasses import dataclass
 from typing import List, Optional, Tuple
@@ -162,21 +164,20 @@ def ground_primitives(layout: StreetLayout, frame: StreetFrame) -> List[Box]:
         half, walk = layout.crossing_width / 2, max(layout.sidewalk_width)
         for sign in (-1, 1):
             edge = layout.crossing_s + sign * half
-            prims += (cross_strip('sidewalk', edge, edge + sign * walk, CURB_HEIGHT))
+            prims += cross_strip('sidewalk', edge, edge + sign * walk, CURB_HEIGHT)
     for side in SIDES:
-        prims += (strip('sidewalk', layout.curb(side), layout.sidewalk_end(side),
-                           CURB_HEIGHT))
+        prims += strip('sidewalk', layout.curb(side), layout.sidewalk_end(side), CURB_HEIGHT)
         near, far = layout.back_road(side)
-        prims += (strip('sidewalk', near - side * BACK_SIDEWALK, far + side * BACK_SIDEWALK,
-                           CURB_HEIGHT))
-        prims += (strip('road', near, far))
+        prims += strip('sidewalk', near - side * BACK_SIDEWALK, far + side * BACK_SIDEWALK,
+                       CURB_HEIGHT)
+        prims += strip('road', near, far)
     if layout.parking_side:
         side = layout.parking_side
-        prims += (strip('parking', layout.road_edge(side), layout.curb(side)))
-    prims += (strip('road', layout.road_edge(-1), layout.road_edge(1)))
+        prims += strip('parking', layout.road_edge(side), layout.curb(side))
+    prims += strip('road', layout.road_edge(-1), layout.road_edge(1))
     if layout.crossing_s is not None:
         half = layout.crossing_width / 2
-        prims += (cross_strip('road', layout.crossing_s - half, layout.crossing_s + half))
+        prims += cross_strip('road', layout.crossing_s - half, layout.crossing_s + half)
     return prims
 
 

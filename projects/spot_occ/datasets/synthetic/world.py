@@ -11,8 +11,9 @@ from typing import List, Optional, Tuple
 
 import numpy as np
 
+from ..class_names import IGNORE_INDEX
 from .calibration import Camera, kitti_cameras, nuscenes_cameras, nuscenes_lidar2ego
-from .kinds import IGNORE_INDEX, DatasetProfile, get_profile
+from .kinds import DatasetProfile, get_profile
 from .objects import Placer, barriers_and_fences, sign_and_lights, thing_primitives
 from .primitives import GridSpec, voxelize
 from .raycast import cast_rays
@@ -162,6 +163,6 @@ def generate_scene(seed: int, index: int = 0, dataset: str = 'nuscenes',
     if not solid_mask(clean).any():
         raise RuntimeError('synthetic/world.py: generated an empty scene')
     return SyntheticScene(
-        profile=profile, grid=grid, labels=labels, clean_labels=clean, seen=seen.reshape(grid.shape),
-        cameras=cameras, images=images, depths=depths, points=points, lidar2ego=lidar2ego,
-        seed=seed, index=index)
+        profile=profile, grid=grid, labels=labels, clean_labels=clean,
+        seen=seen.reshape(grid.shape), cameras=cameras, images=images, depths=depths,
+        points=points, lidar2ego=lidar2ego, seed=seed, index=index)

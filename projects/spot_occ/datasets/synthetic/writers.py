@@ -57,6 +57,7 @@ def write_rgb(path: str, image: np.ndarray) -> None:
 
 
 def write_points(path: str, points: np.ndarray) -> None:
+    """Write (P, F) points as raw float32 (``.bin`` / ``.pcd.bin``)."""
     os.makedirs(osp.dirname(path), exist_ok=True)
     points.astype(np.float32).tofile(path)
 
