@@ -38,8 +38,8 @@ def test_resume_checkpoint_with_numpy_state(tmp_path):
     model = torch.nn.Linear(2, 2)
     path = str(tmp_path / 'ckpt.pth')
     # mmengine writes numpy objects (seeds, message hub buffers) into every checkpoint
-    save_checkpoint(dict(state_dict=model.state_dict(), meta=dict(seed=np.int64(3),
-                                                                   hist=np.zeros(3))), path)
+    save_checkpoint(
+        dict(state_dict=model.state_dict(), meta=dict(seed=np.int64(3), hist=np.zeros(3))), path)
     ckpt = _load_checkpoint(path, map_location='cpu')
     assert ckpt['meta']['seed'] == 3
     load_checkpoint(torch.nn.Linear(2, 2), path, map_location='cpu')
@@ -57,10 +57,20 @@ def test_init_dist_pytorch_on_cpu_with_gloo():
         ddp = MMDistributedDataParallel(module=torch.nn.Linear(2, 2), device_ids=[0])
         print('ok', type(ddp).__name__)
     """)
-    env = dict(os.environ, RANK='0', LOCAL_RANK='0', WORLD_SIZE='1', MASTER_ADDR='127.0.0.1',
-               MASTER_PORT=str(28500 + os.getpid() % 1000), PYTHONPATH=REPO_ROOT)
-    proc = subprocess.run([sys.executable, '-c', script], env=env, capture_output=True,
-                          text=True, timeout=120, cwd=REPO_ROOT)
+    env = dict(
+        os.environ,
+        RANK='0',
+        LOCAL_RANK='0',
+        WORLD_SIZE='1',
+        MASTER_ADDR='127.0.0.1',
+        MASTER_PORT=str(28500 + os.getpid() % 1000),
+        PYTHONPATH=REPO_ROOT)
+    proc = subprocess.run([sys.executable, '-c', script],
+                          env=env,
+                          capture_output=True,
+                          text=True,
+                          timeout=120,
+                          cwd=REPO_ROOT)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert 'ok MMDistributedDataParallel' in proc.stdout
 

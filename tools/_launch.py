@@ -22,7 +22,9 @@ def add_common_args(parser: argparse.ArgumentParser) -> None:
         help='override settings in the config, key=value pairs (xxx=yyy); lists as '
         'key="[a,b]" or key=a,b; nested keys with dots')
     parser.add_argument(
-        '--launcher', choices=['none', 'pytorch', 'slurm', 'mpi'], default='none',
+        '--launcher',
+        choices=['none', 'pytorch', 'slurm', 'mpi'],
+        default='none',
         help='job launcher')
     # torchrun sets LOCAL_RANK in the environment; the deprecated launcher passes --local-rank.
     parser.add_argument('--local_rank', '--local-rank', type=int, default=0)
@@ -53,11 +55,12 @@ def prepare_config(args):
         wanted = dist_cfg.get('backend', 'nccl')
         backend = default_dist_backend()
         if wanted == 'nccl' and backend != 'nccl':
-            print_log(f'No CUDA device: distributed backend {wanted} -> {backend}.',
-                      logger='current')
+            print_log(
+                f'No CUDA device: distributed backend {wanted} -> {backend}.', logger='current')
             dist_cfg['backend'] = backend
         if backend == 'gloo' and cfg.get('sync_bn', None):
-            print_log(f'sync_bn={cfg.sync_bn} needs CUDA: training with plain BatchNorm.',
-                      logger='current')
+            print_log(
+                f'sync_bn={cfg.sync_bn} needs CUDA: training with plain BatchNorm.',
+                logger='current')
             cfg.sync_bn = None
     return cfg

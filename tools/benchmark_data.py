@@ -31,8 +31,8 @@ def make_sample(root: str, num_rows: int, rng: np.random.RandomState) -> dict:
     yy, xx = np.mgrid[0:900, 0:1600]
     paths, matrices = [], []
     for cam in range(6):
-        image = np.stack([(xx * 0.15 + cam * 20) % 255, (yy * 0.25) % 255,
-                          (xx + yy) * 0.08 % 255], axis=2)
+        image = np.stack([(xx * 0.15 + cam * 20) % 255, (yy * 0.25) % 255, (xx + yy) * 0.08 % 255],
+                         axis=2)
         image = (image + rng.normal(0, 12, image.shape)).clip(0, 255).astype(np.uint8)
         paths.append(osp.join(root, f'cam{cam}.jpg'))
         cv2.imwrite(paths[-1], image, [cv2.IMWRITE_JPEG_QUALITY, 90])
@@ -40,21 +40,32 @@ def make_sample(root: str, num_rows: int, rng: np.random.RandomState) -> dict:
         forward = np.array([np.cos(yaw), np.sin(yaw), 0.])
         right = np.array([np.sin(yaw), -np.cos(yaw), 0.])
         rotation = np.stack([right, [0., 0., -1.], forward], axis=1)  # cam axes in lidar
-        matrices.append(camera_matrices(np.array([[1260., 0, 800], [0, 1260., 450], [0, 0, 1]]),
-                                        rotation, np.zeros(3)))
+        matrices.append(
+            camera_matrices(
+                np.array([[1260., 0, 800], [0, 1260., 450], [0, 0, 1]]), rotation, np.zeros(3)))
     voxels = rng.choice(512 * 512 * 40, num_rows, replace=False)
     x, y, z = np.unravel_index(voxels, (512, 512, 40))
     rows = np.stack([z, y, x, rng.randint(0, 17, num_rows)], axis=1).astype(np.int64)
-    rows[: num_rows // 100, :3] = rows[num_rows // 100: 2 * (num_rows // 100), :3]  # 1% dups
+    rows[:num_rows // 100, :3] = rows[num_rows // 100:2 * (num_rows // 100), :3]  # 1% dups
     np.save(osp.join(root, 'occ.npy'), rows)
-    points = np.concatenate([rng.uniform(-50, 50, (35000, 2)), rng.uniform(-3, 3, (35000, 1)),
-                             rng.uniform(0, 1, (35000, 2))], axis=1).astype(np.float32)
+    points = np.concatenate([
+        rng.uniform(-50, 50, (35000, 2)),
+        rng.uniform(-3, 3, (35000, 1)),
+        rng.uniform(0, 1, (35000, 2))
+    ],
+                            axis=1).astype(np.float32)
     points.tofile(osp.join(root, 'points.bin'))
-    stacked = {key: np.stack([m[key] for m in matrices]).astype(np.float32)
-               for key in ('cam2img', 'cam2lidar', 'lidar2img')}
-    return dict(img_paths=paths, occ_path=osp.join(root, 'occ.npy'), sample_idx=0,
-                lidar_path=osp.join(root, 'points.bin'), bda_matrix=np.eye(4, dtype=np.float32),
-                **stacked)
+    stacked = {
+        key: np.stack([m[key] for m in matrices]).astype(np.float32)
+        for key in ('cam2img', 'cam2lidar', 'lidar2img')
+    }
+    return dict(
+        img_paths=paths,
+        occ_path=osp.join(root, 'occ.npy'),
+        sample_idx=0,
+        lidar_path=osp.join(root, 'points.bin'),
+        bda_matrix=np.eye(4, dtype=np.float32),
+        **stacked)
 
 
 def main() -> None:

@@ -21,8 +21,8 @@ from projects.spot_occ.datasets.converters import (  # noqa: E402  isort: skip
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     commands = parser.add_subparsers(dest='dataset', required=True)
     nus = commands.add_parser('nuscenes-occ', help='nuScenes + nuScenes-Occupancy')
     nus.add_argument('--root-path', default='data/nuscenes')
@@ -31,8 +31,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     nus.add_argument('--version', default='v1.0-trainval')
     source = nus.add_mutually_exclusive_group()
     source.add_argument('--split-file', help='json {split: [scene names]} for the json mode')
-    source.add_argument('--from-openoccupancy', metavar='PKL',
-                        help='convert an OpenOccupancy info pkl instead of reading json tables')
+    source.add_argument(
+        '--from-openoccupancy',
+        metavar='PKL',
+        help='convert an OpenOccupancy info pkl instead of reading json tables')
     kitti = commands.add_parser('semantickitti', help='SemanticKITTI SSC')
     kitti.add_argument('--root-path', default='data/semantickitti')
     kitti.add_argument('--out-dir', required=True)

@@ -34,10 +34,18 @@ def parse_args(argv=None):
     parser.add_argument('--num-train', type=int, default=8, help='training scenes')
     parser.add_argument('--num-val', type=int, default=2, help='held-out scenes')
     parser.add_argument('--seed', type=int, default=0, help='base seed')
-    parser.add_argument('--grid', type=int, nargs=3, metavar=('X', 'Y', 'Z'),
-                        help='occupancy grid (default: 128 128 16 for both datasets)')
-    parser.add_argument('--img-size', type=int, nargs=2, metavar=('H', 'W'),
-                        help='image size (default: nuScenes 128 352, KITTI 128 416)')
+    parser.add_argument(
+        '--grid',
+        type=int,
+        nargs=3,
+        metavar=('X', 'Y', 'Z'),
+        help='occupancy grid (default: 128 128 16 for both datasets)')
+    parser.add_argument(
+        '--img-size',
+        type=int,
+        nargs=2,
+        metavar=('H', 'W'),
+        help='image size (default: nuScenes 128 352, KITTI 128 416)')
     parser.add_argument('--azimuth', type=int, default=1024, help='LiDAR azimuth steps')
     parser.add_argument('--format', choices=('nuscenes', 'kitti', 'both'), default='both')
     args = parser.parse_args(argv)
@@ -66,8 +74,8 @@ def make_dataset(dataset: str, args) -> None:
     splits = ['train'] * args.num_train + ['val'] * args.num_val
     for index, split in enumerate(splits):
         start = time.perf_counter()
-        scene = generate_scene(args.seed, index, dataset, args.grid, args.img_size,
-                               num_azimuth=args.azimuth)
+        scene = generate_scene(
+            args.seed, index, dataset, args.grid, args.img_size, num_azimuth=args.azimuth)
         generated = time.perf_counter()
         if dataset == 'nuscenes':
             timestamp = BASE_TIMESTAMP + (args.seed * 100_000 + index) * 500_000
@@ -81,8 +89,12 @@ def make_dataset(dataset: str, args) -> None:
         grid, img_size = scene.grid, scene.cameras[0].img_size
         print(f'[{dataset}] scene {index} ({split}): generate {seconds[-1][0]:.2f}s, '
               f'write {seconds[-1][1]:.2f}s')
-    metadata = dict(grid_size=list(grid.shape), point_cloud_range=list(grid.point_cloud_range),
-                    img_size=list(img_size), seed=args.seed, class_names=list(profile.class_names))
+    metadata = dict(
+        grid_size=list(grid.shape),
+        point_cloud_range=list(grid.point_cloud_range),
+        img_size=list(img_size),
+        seed=args.seed,
+        class_names=list(profile.class_names))
     if dataset == 'nuscenes':
         for split, split_infos in infos.items():
             if split_infos:
@@ -90,15 +102,25 @@ def make_dataset(dataset: str, args) -> None:
                     osp.join(root, writers.NUSCENES_INFO_NAME.format(split=split)), split_infos,
                     metadata)
     with open(osp.join(root, 'synthetic_meta.json'), 'w') as file:
-        json.dump(dict(metadata, num_scenes={k: len(v) for k, v in infos.items()},
-                       class_histogram={name: int(counts[i])
-                                        for i, name in enumerate(profile.class_names)},
-                       ignored=int(counts[255])), file, indent=2)
+        json.dump(
+            dict(
+                metadata,
+                num_scenes={
+                    k: len(v)
+                    for k, v in infos.items()
+                },
+                class_histogram={
+                    name: int(counts[i])
+                    for i, name in enumerate(profile.class_names)
+                },
+                ignored=int(counts[255])),
+            file,
+            indent=2)
     mean = np.mean(seconds, axis=0)
     print(f'[{dataset}] {len(splits)} scenes at grid {grid.shape}, images {img_size}: '
           f'{mean[0]:.2f}s generate + {mean[1]:.2f}s write per scene -> {root}')
-    print(f'[{dataset}] class histogram over all scenes:\n'
-          + format_histogram(counts, profile.class_names))
+    print(f'[{dataset}] class histogram over all scenes:\n' +
+          format_histogram(counts, profile.class_names))
 
 
 def main(argv=None):

@@ -5,8 +5,8 @@ custom_imports = dict(imports=['projects.spot_occ'], allow_failed_imports=False)
 
 default_hooks = dict(
     logger=dict(type='LoggerHook', interval=50),
-    checkpoint=dict(type='CheckpointHook', interval=1, max_keep_ckpts=3),
-    # mmdet3d's Det3DVisualizationHook draws boxes/points, not occupancy: tools/visualize.py does.
-    visualization=None)
+    checkpoint=dict(type='CheckpointHook', interval=1, max_keep_ckpts=3))
+# mmdet3d's Det3DVisualizationHook stays (it draws nothing unless draw=True); occupancy pictures
+# come from tools/visualize.py.
 # nccl on GPU clusters; tools/train.py switches to gloo (and logs it) on machines without CUDA.
 env_cfg = dict(dist_cfg=dict(backend='nccl'))

@@ -19,8 +19,8 @@ def run_tool(*args, env=None, timeout=300):
     if args[0].endswith('.sh'):
         cmd = ['bash', *cmd[1:]]
     full_env = dict(os.environ, PYTHON=sys.executable, OMP_NUM_THREADS='1', **(env or {}))
-    proc = subprocess.run(cmd, cwd=REPO_ROOT, env=full_env, capture_output=True, text=True,
-                          timeout=timeout)
+    proc = subprocess.run(
+        cmd, cwd=REPO_ROOT, env=full_env, capture_output=True, text=True, timeout=timeout)
     assert proc.returncode == 0, f'{" ".join(cmd)} failed:\n{proc.stdout[-3000:]}\n' \
                                  f'{proc.stderr[-6000:]}'
     return proc.stdout + proc.stderr
@@ -47,8 +47,8 @@ def test_train_writes_checkpoints(trained):
 def test_test_tool_evaluates_checkpoint(trained, tmp_path):
     work_dir, _ = trained
     out = str(tmp_path / 'metrics.json')
-    log = run_tool('test.py', CONFIG, osp.join(work_dir, 'iter_4.pth'), '--work-dir',
-                   str(tmp_path), '--out', out)
+    log = run_tool('test.py', CONFIG, osp.join(work_dir, 'iter_4.pth'), '--work-dir', str(tmp_path),
+                   '--out', out)
     metrics = json.load(open(out))
     assert metrics['count'] == 16, log
     assert metrics['mse'] >= 0
@@ -64,8 +64,13 @@ def test_resume_continues_iteration_count(trained, tmp_path):
 
 
 def test_dist_train_two_gloo_processes(tmp_path):
-    log = run_tool('dist_train.sh', CONFIG, '2', '--work-dir', str(tmp_path),
-                   env=dict(PORT=str(29500 + os.getpid() % 1000)))
+    log = run_tool(
+        'dist_train.sh',
+        CONFIG,
+        '2',
+        '--work-dir',
+        str(tmp_path),
+        env=dict(PORT=str(29500 + os.getpid() % 1000)))
     if not torch.cuda.is_available():
         assert 'distributed backend nccl -> gloo' in log
     assert "'backend': 'gloo'" in log or torch.cuda.is_available()

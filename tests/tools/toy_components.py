@@ -1,11 +1,10 @@
 """A tiny registered model, dataset and metric for exercising the training tools (train, test,
 resume, distributed) in seconds. Not part of the plugin."""
 import torch
+from mmdet3d.registry import DATASETS, METRICS, MODELS
 from mmengine.evaluator import BaseMetric
 from mmengine.model import BaseModel
 from torch.utils.data import Dataset
-
-from mmdet3d.registry import DATASETS, METRICS, MODELS
 
 
 @DATASETS.register_module()
@@ -39,8 +38,10 @@ class ToyLinearModel(BaseModel):
         if mode == 'loss':
             target = torch.stack(data_samples) if isinstance(data_samples, list) else data_samples
             # logged beside the loss, so tests can see how many processes trained
-            world_size = torch.distributed.get_world_size() if torch.distributed.is_initialized() else 1
-            return dict(loss=((pred - target)**2).mean(), world_size=torch.tensor(float(world_size)))
+            world_size = torch.distributed.get_world_size() if torch.distributed.is_initialized(
+            ) else 1
+            return dict(
+                loss=((pred - target)**2).mean(), world_size=torch.tensor(float(world_size)))
         if mode == 'predict':
             target = torch.stack(data_samples) if isinstance(data_samples, list) else data_samples
             return [dict(pred=p, target=t) for p, t in zip(pred, target)]

@@ -12,8 +12,8 @@ from mmdet3d.structures import Det3DDataSample
 
 REQUIRED_META_KEYS = ('cam2img', 'cam2lidar', 'lidar2img', 'img_aug_matrix', 'bda_matrix',
                       'sample_idx')
-EXTRA_META_KEYS = ('token', 'scene_token', 'lidar_token', 'frame_id', 'sequence', 'ori_shape', 'img_paths', 'lidar_path',
-                   'occ_path')
+EXTRA_META_KEYS = ('token', 'scene_token', 'lidar_token', 'frame_id', 'sequence', 'ori_shape',
+                   'img_paths', 'lidar_path', 'occ_path')
 _MATRIX_KEYS = ('cam2img', 'cam2lidar', 'lidar2img', 'img_aug_matrix', 'bda_matrix')
 
 
@@ -33,7 +33,9 @@ class PackOccInputs(BaseTransform):
             EXTRA_META_KEYS.
     """
 
-    def __init__(self, *, meta_keys: Sequence[str] = REQUIRED_META_KEYS,
+    def __init__(self,
+                 *,
+                 meta_keys: Sequence[str] = REQUIRED_META_KEYS,
                  extra_meta_keys: Sequence[str] = EXTRA_META_KEYS) -> None:
         self.meta_keys = tuple(meta_keys)
         self.extra_meta_keys = tuple(extra_meta_keys)
@@ -55,8 +57,8 @@ class PackOccInputs(BaseTransform):
         metainfo['img_shape'] = images.shape[1:3]
         data_sample = Det3DDataSample(metainfo=metainfo)
         if 'gt_occ' in results:
-            data_sample.gt_occ = torch.from_numpy(np.ascontiguousarray(results['gt_occ'],
-                                                                       dtype=np.uint8))
+            data_sample.gt_occ = torch.from_numpy(
+                np.ascontiguousarray(results['gt_occ'], dtype=np.uint8))
         if 'gt_depth' in results:
             data_sample.gt_depth = torch.from_numpy(results['gt_depth'].astype(np.float32))
         img = torch.from_numpy(images).permute(0, 3, 1, 2).contiguous()  # (N, 3, H, W)

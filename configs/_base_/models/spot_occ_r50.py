@@ -1,0 +1,110 @@
+# The SPOT-Occ model (REFERENCE sec 1-4), at nuScenes sizes: ResNet-50 + SECONDFPN ->
+# LSS (camera-aware depth, 112 bins) -> sparse U-Net encoder -> sparse feature pyramid ->
+# SPOT head. Dataset configs override the sizes marked "dataset" (and the head's classes).
+# The names below avoid those of the dataset bases (num_classes, point_cloud_range, occ_size).
+embed_dims = 192  # pyramid channels = head channels
+context_channels = 128  # LSS context = sparse encoder input
+encoder_channels = (128, 256, 512, 1024)
+depth_bins = (2.0, 58.0, 0.5)  # 112 bins
+image_downsample = 16
+image_size = (256, 704)  # dataset
+lss_grid_size = (128, 128, 10)  # dataset
+lss_range = [-51.2, -51.2, -5.0, 51.2, 51.2, 3.0]  # dataset: the GT range
+head_num_classes = 17  # dataset: empty + 16
+head_upsample_factor = 4  # dataset: GT grid / LSS grid
+# dataset: CE class weights (REFERENCE sec 4), empty first, then the no-object weight
+head_class_weight = [
+    1.0, 1.2244, 1.6567, 1.2806, 1.1255, 1.3806, 1.5154, 1.3407, 1.4544, 1.2753, 1.1851, 1.0037,
+    1.2308, 1.0875, 1.0874, 1.0342, 1.0549, 0.1
+]
+
+model = dict(
+    type='SPOTOcc',
+    data_preprocessor=dict(type='SPOTOccDataPreprocessor'),
+    img_backbone=dict(
+        type='mmdet.ResNet',
+        depth=50,
+        num_stages=4,
+        out_indices=(0, 1, 2, 3),
+        frozen_stages=-1,
+        norm_cfg=dict(type='BN', requires_grad=True),
+        norm_eval=False,
+        style='pytorch',
+        init_cfg=dict(type='Pretrained', checkpoint='torchvision://resnet50')),
+    img_neck=dict(
+        type='SECONDFPN',
+        in_channels=[256, 512, 1024, 2048],
+        out_channels=[128, 128, 128, 128],
+        upsample_strides=[0.25, 0.5, 1, 2]),
+    view_transformer=dict(
+        type='LSSViewTransformer',
+        in_channels=512,
+        mid_channels=512,
+        context_channels=context_channels,
+        image_size=image_size,
+        downsample=image_downsample,
+        depth_bins=depth_bins,
+        point_cloud_range=lss_range,
+        grid_size=lss_grid_size,
+        loss_depth_weight=1.0),
+    sparse_encoder=dict(
+        type='SparseUNetEncoder',
+        in_channels=context_channels,
+        channels=encoder_channels,
+        num_blocks=(2, 2, 0, 0),
+        completion=(True, True, True, False),
+        down_kernel_size=3,
+        down_stride=2,
+        down_padding=1),
+    sparse_pyramid=dict(
+        type='SparseFeaturePyramid',
+        in_channels=encoder_channels,
+        out_channels=embed_dims,
+        num_groups=32,
+        upsample_stride=2,
+        num_levels_out=3),
+    occ_head=dict(
+        type='SPOTHead',
+        num_classes=head_num_classes,
+        embed_dims=embed_dims,
+        num_queries=100,
+        num_heads=6,
+        num_layers=9,
+        num_levels=3,
+        ffn_dims=1536,
+        dropout=0.0,
+        num_pos_feats=embed_dims // 3,
+        cross_attn_type='spot',
+        topk_ratio=0.08,  # rho
+        min_k=10,
+        softmax_scale='embed_dims',  # paper: sqrt(C)
+        upsample_factor=head_upsample_factor,
+        dn_cfg=dict(
+            type='DNQueryGenerator',
+            num_groups=1,
+            label_noise_prob=0.2,
+            feature_noise_std=0.1,
+            guidance='all'),
+        dn_loss_layers='all',
+        criterion=dict(
+            type='MaskSetCriterion',
+            num_points=50176,
+            oversample_ratio=3.0,
+            importance_sample_ratio=0.75,
+            num_matching_points=50176,
+            loss_cls=dict(
+                type='mmdet.CrossEntropyLoss',
+                use_sigmoid=False,
+                loss_weight=2.0,
+                reduction='mean',
+                class_weight=head_class_weight),
+            loss_mask=dict(
+                type='mmdet.CrossEntropyLoss', use_sigmoid=True, loss_weight=5.0, reduction='mean'),
+            loss_dice=dict(
+                type='mmdet.DiceLoss',
+                use_sigmoid=True,
+                activate=True,
+                naive_dice=True,
+                eps=1.0,
+                loss_weight=5.0,
+                reduction='mean'))))

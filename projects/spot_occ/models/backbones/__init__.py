@@ -1,0 +1,4 @@
+"""Sparse 3D backbones."""
+from .sparse_unet_encoder import SparseUNetEncoder
+
+__all__ = ['SparseUNetEncoder']

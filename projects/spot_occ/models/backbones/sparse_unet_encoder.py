@@ -1,0 +1,114 @@
+"""The sparse 3D encoder (U-Net-like down path) over the active LSS voxels.
+
+Glossary: B batch, V_l active voxels of level l, C_l channels of level l, (X_l, Y_l, Z_l) its
+grid. Level 0 is the LSS grid; each later level halves the grid with a stride-2 sparse conv.
+"""
+from typing import List, Sequence, Union
+
+import spconv.pytorch as spconv
+from mmdet3d.registry import MODELS
+from mmengine.model import BaseModule
+
+from ..utils.sparse_voxels import SparseVoxels
+from .sparse_residual_block import SparseResidualBlock, sparse_conv_bn_relu
+
+IntOrTriple = Union[int, Sequence[int]]
+
+
+def to_sparse_tensor(voxels: SparseVoxels) -> spconv.SparseConvTensor:
+    """Wrap :class:`SparseVoxels` as a spconv tensor (coords are already ``[b, x, y, z]``)."""
+    return spconv.SparseConvTensor(voxels.feats, voxels.coords.int(), list(voxels.spatial_shape),
+                                   voxels.batch_size)
+
+
+def from_sparse_tensor(tensor: spconv.SparseConvTensor) -> SparseVoxels:
+    """The inverse of :func:`to_sparse_tensor`."""
+    return SparseVoxels(tensor.indices, tensor.features, tuple(tensor.spatial_shape),
+                        tensor.batch_size)
+
+
+@MODELS.register_module()
+class SparseUNetEncoder(BaseModule):
+    """Four-level sparse encoder: submanifold residual blocks keep the active set, stride-1
+    regular sparse convs complete it (grow it by one voxel in every direction), stride-2
+    sparse convs go down one level.
+
+    Level l: ``[stride-2 down conv (l > 0) | 1x1x1 projection (l = 0, in_channels !=
+    channels[0])] -> num_blocks[l] residual blocks -> [completion conv if completion[l]]``.
+
+    Args:
+        in_channels (int): channels of the LSS voxels.
+        channels (Sequence[int]): C_l per level.
+        num_blocks (Sequence[int]): residual blocks per level.
+        completion (Sequence[bool]): whether level l ends with a regular 3x3x3 conv.
+        down_kernel_size (int | Sequence[int]): kernel of the down convs (per axis).
+            Defaults to 3.
+        down_stride (int | Sequence[int]): stride of the down convs. Defaults to 2.
+        down_padding (int | Sequence[int]): padding of the down convs. Defaults to 1.
+        norm_eps (float): BatchNorm epsilon. Defaults to 1e-3.
+        init_cfg (dict, optional): initialisation config. Defaults to None.
+    """
+
+    def __init__(self,
+                 *,
+                 in_channels: int,
+                 channels: Sequence[int],
+                 num_blocks: Sequence[int],
+                 completion: Sequence[bool],
+                 down_kernel_size: IntOrTriple = 3,
+                 down_stride: IntOrTriple = 2,
+                 down_padding: IntOrTriple = 1,
+                 norm_eps: float = 1e-3,
+                 init_cfg: dict = None) -> None:
+        super().__init__(init_cfg=init_cfg)
+        if not len(channels) == len(num_blocks) == len(completion):
+            raise ValueError('sparse_unet_encoder.py: channels, num_blocks and completion must '
+                             f'have one entry per level, got {channels}, {num_blocks}, '
+                             f'{completion}')
+        self.in_channels = in_channels
+        self.channels = tuple(channels)
+        self.levels = spconv.SparseSequential()
+        widths = (in_channels, ) + self.channels
+        for level in range(len(self.channels)):
+            down = dict(kernel_size=down_kernel_size, stride=down_stride, padding=down_padding)
+            layers = self._level_layers(level, widths[level], widths[level + 1], num_blocks[level],
+                                        completion[level], down, norm_eps)
+            self.levels.add_module(f'level{level}', spconv.SparseSequential(*layers))
+
+    @staticmethod
+    def _level_layers(level: int, in_width: int, width: int, num_blocks: int, complete: bool,
+                      down: dict, eps: float) -> list:
+        """The layers of one level (see the class docstring)."""
+        layers = []
+        if level > 0:
+            layers.append(
+                sparse_conv_bn_relu(
+                    spconv.SparseConv3d(in_width, width, bias=False, **down), width, eps))
+        elif in_width != width:  # a 1x1x1 projection of the LSS features
+            layers.append(
+                sparse_conv_bn_relu(spconv.SubMConv3d(in_width, width, 1, bias=False), width, eps))
+        layers += [SparseResidualBlock(width, f'subm{level}', eps) for _ in range(num_blocks)]
+        if complete:
+            layers.append(
+                sparse_conv_bn_relu(
+                    spconv.SparseConv3d(width, width, 3, padding=1, bias=False), width, eps))
+        return layers
+
+    def forward(self, voxels: SparseVoxels) -> List[SparseVoxels]:
+        """Encode.
+
+        Args:
+            voxels (SparseVoxels): (V_0, in_channels) active LSS voxels.
+
+        Returns:
+            list[SparseVoxels]: per level, FINE to coarse, (V_l, C_l) features.
+        """
+        if voxels.num_channels != self.in_channels:
+            raise ValueError(f'sparse_unet_encoder.py: input voxels have {voxels.num_channels} '
+                             f'channels, expected {self.in_channels}')
+        x = to_sparse_tensor(voxels)
+        outputs = []
+        for level in self.levels:
+            x = level(x)
+            outputs.append(from_sparse_tensor(x))
+        return outputs

@@ -1,0 +1,4 @@
+"""Detectors."""
+from .spot_occ import SPOTOcc
+
+__all__ = ['SPOTOcc']

@@ -1,0 +1,96 @@
+"""Sparse feature pyramid: coarse-to-fine fusion of the sparse encoder levels.
+
+Glossary: L encoder levels, V_l active voxels of level l, C_l encoder channels of level l,
+C pyramid channels (192), (X_l, Y_l, Z_l) grid of level l.
+"""
+from typing import List, Sequence, Tuple, Union
+
+import spconv.pytorch as spconv
+from mmdet3d.registry import MODELS
+from mmengine.model import BaseModule
+from torch import nn
+
+from ..backbones.sparse_unet_encoder import from_sparse_tensor, to_sparse_tensor
+from ..utils.sparse_voxels import SparseVoxels
+from .sparse_transposed_upsample import SparseTransposedUpsample
+
+
+@MODELS.register_module()
+class SparseFeaturePyramid(BaseModule):
+    """FPN over sparse voxels that never leaves the encoder's active sets.
+
+    Per level, coarse to fine: ``lateral = ReLU(GN(Linear(encoder_l)))``; the fused feature is
+    the lateral at the coarsest level and otherwise the mean of the lateral and the transposed
+    sparse conv of the coarser fused feature, taken over the lateral's voxels (every one of
+    them has a parent, so they all coincide); the output is
+    ``ReLU(GN(SubMConv3d(fused)))``. GroupNorm runs on (V, C) features, i.e. per voxel over
+    channel groups, independent of the batch.
+
+    Args:
+        in_channels (Sequence[int]): C_l of the encoder levels, fine to coarse.
+        out_channels (int): C.
+        num_groups (int): GroupNorm groups. Defaults to 32.
+        upsample_stride (int | Sequence[int]): grid ratio between consecutive levels (the
+            encoder's down stride). Defaults to 2.
+        num_levels_out (int): how many of the coarsest outputs are returned as ``levels``.
+            Defaults to 3.
+        init_cfg (dict, optional): initialisation config. Defaults to None.
+    """
+
+    def __init__(self,
+                 *,
+                 in_channels: Sequence[int],
+                 out_channels: int,
+                 num_groups: int = 32,
+                 upsample_stride: Union[int, Sequence[int]] = 2,
+                 num_levels_out: int = 3,
+                 init_cfg: dict = None) -> None:
+        super().__init__(init_cfg=init_cfg)
+        if not 0 < num_levels_out < len(in_channels):
+            raise ValueError(f'sparse_feature_pyramid.py: num_levels_out={num_levels_out} must '
+                             f'be in [1, {len(in_channels) - 1}]')
+        self.num_levels_out = num_levels_out
+        self.laterals = nn.ModuleList(
+            nn.Sequential(
+                nn.Linear(width, out_channels, bias=False), nn.GroupNorm(num_groups, out_channels),
+                nn.ReLU(inplace=True)) for width in in_channels)
+        self.upsamples = nn.ModuleList(
+            SparseTransposedUpsample(out_channels, out_channels, upsample_stride)
+            for _ in range(len(in_channels) - 1))
+        self.outputs = nn.ModuleList(
+            spconv.SparseSequential(
+                spconv.SubMConv3d(
+                    out_channels,
+                    out_channels,
+                    3,
+                    padding=1,
+                    bias=False,
+                    indice_key=f'pyramid{level}'), nn.GroupNorm(num_groups, out_channels),
+                nn.ReLU(inplace=True)) for level in range(len(in_channels)))
+
+    def forward(self, features: List[SparseVoxels]) -> Tuple[List[SparseVoxels], SparseVoxels]:
+        """Fuse.
+
+        Args:
+            features (list[SparseVoxels]): encoder levels, FINE to coarse, (V_l, C_l).
+
+        Returns:
+            tuple[list[SparseVoxels], SparseVoxels]: ``levels``, the ``num_levels_out``
+            coarsest outputs ordered COARSE to fine, (V_l, C) each; ``mask_features``, the
+            finest output (V_0, C).
+        """
+        if len(features) != len(self.laterals):
+            raise ValueError(f'sparse_feature_pyramid.py: got {len(features)} levels, built for '
+                             f'{len(self.laterals)}')
+        outputs = [None] * len(features)
+        fused = None
+        for level in reversed(range(len(features))):
+            voxels = features[level]
+            lateral = self.laterals[level](voxels.feats)  # (V_l, C)
+            if fused is not None:
+                up = self.upsamples[level](fused, voxels.coords)  # (V_l, C)
+                lateral = (lateral + up) / 2
+            fused = SparseVoxels(voxels.coords, lateral, voxels.spatial_shape, voxels.batch_size)
+            outputs[level] = from_sparse_tensor(self.outputs[level](to_sparse_tensor(fused)))
+        levels = outputs[1:self.num_levels_out + 1][::-1]
+        return levels, outputs[0]

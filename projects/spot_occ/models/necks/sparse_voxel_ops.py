@@ -1,0 +1,75 @@
+"""Pure functions on sparse voxel sets used by the sparse feature pyramid.
+
+Glossary: V_q query voxels, V_k key voxels, V_c coarse voxels, V_f fine voxels,
+C_in / C_out channels, S = s_x * s_y * s_z upsampling offsets, (X, Y, Z) grid shape.
+"""
+from typing import Sequence, Tuple
+
+import torch
+
+from ..utils.sparse_voxels import SparseVoxels
+
+
+def voxel_linear_ids(coords: torch.Tensor, spatial_shape: Sequence[int]) -> torch.Tensor:
+    """(V,) long ids ``((b * X + x) * Y + y) * Z + z`` of (V, 4) ``[b, x, y, z]`` coords."""
+    x_size, y_size, z_size = (int(s) for s in spatial_shape)
+    b, x, y, z = coords.long().unbind(1)
+    return ((b * x_size + x) * y_size + y) * z_size + z
+
+
+def lookup_voxels(query_coords: torch.Tensor, key_coords: torch.Tensor,
+                  spatial_shape: Sequence[int]) -> Tuple[torch.Tensor, torch.Tensor]:
+    """Find each query voxel among the key voxels (sort + binary search, no dense grid).
+
+    Args:
+        query_coords (torch.Tensor): (V_q, 4) ``[b, x, y, z]``.
+        key_coords (torch.Tensor): (V_k, 4) unique ``[b, x, y, z]``.
+        spatial_shape (Sequence[int]): (X, Y, Z) shared by both.
+
+    Returns:
+        tuple[torch.Tensor, torch.Tensor]: (V_q,) row of the match in ``key_coords`` (0 where
+        not found) and (V_q,) bool found mask.
+    """
+    query_ids = voxel_linear_ids(query_coords, spatial_shape)
+    key_ids = voxel_linear_ids(key_coords, spatial_shape)
+    if key_ids.numel() == 0:
+        zeros = torch.zeros_like(query_ids)
+        return zeros, zeros.bool()
+    sorted_ids, order = torch.sort(key_ids)
+    position = torch.searchsorted(sorted_ids, query_ids).clamp(max=sorted_ids.numel() - 1)
+    found = sorted_ids[position] == query_ids
+    return torch.where(found, order[position], torch.zeros_like(position)), found
+
+
+def transposed_upsample(coarse: SparseVoxels, fine_coords: torch.Tensor, weight: torch.Tensor,
+                        stride: Sequence[int]) -> torch.Tensor:
+    """A transposed sparse conv with kernel = stride, evaluated only at given fine voxels.
+
+    ``out[v] = coarse[v // stride] @ weight[offset(v % stride)]``: every fine voxel reads its
+    parent coarse voxel through the weight of its position inside the parent.
+
+    Args:
+        coarse (SparseVoxels): (V_c, C_in) coarse voxels.
+        fine_coords (torch.Tensor): (V_f, 4) ``[b, x, y, z]`` fine voxels to evaluate.
+        weight (torch.Tensor): (S, C_in, C_out) one matrix per offset.
+        stride (Sequence[int]): (s_x, s_y, s_z).
+
+    Returns:
+        torch.Tensor: (V_f, C_out).
+
+    Raises:
+        ValueError: when a fine voxel's parent is not among the coarse voxels.
+    """
+    strides = fine_coords.new_tensor([1, *stride])  # (4,)
+    parents, found = lookup_voxels(fine_coords // strides, coarse.coords, coarse.spatial_shape)
+    if not bool(found.all()):
+        raise ValueError(f'sparse_voxel_ops.py: {int((~found).sum())} fine voxels have no '
+                         'active parent voxel at the coarser level')
+    remainder = (fine_coords % strides).long()  # (V_f, 4)
+    offsets = (remainder[:, 1] * stride[1] + remainder[:, 2]) * stride[2] + remainder[:, 3]
+    gathered = coarse.feats[parents]  # (V_f, C_in)
+    out = gathered.new_zeros(fine_coords.shape[0], weight.shape[2])
+    for offset in range(weight.shape[0]):
+        rows = (offsets == offset).nonzero(as_tuple=True)[0]
+        out = out.index_copy(0, rows, gathered[rows] @ weight[offset])
+    return out

@@ -1,0 +1,225 @@
+"""Pure functions of the Lift-Splat-Shoot view transformer: frustum, geometry, voxel pooling,
+camera-parameter vector and depth loss.
+
+Glossary: B batch, N cameras, D depth bins, (H, W) augmented image size, (h, w) image feature
+size (H / downsample, W / downsample), P frustum points, V active voxels, C channels,
+(X, Y, Z) voxel grid shape.
+
+Geometry convention (shared contract): ``lidar2img @ [x, y, z, 1] = [u * d, v * d, d, 1]`` for
+original-image pixel ``(u, v)`` at depth ``d``, with ``lidar2img = cam2img @ inv(cam2lidar)``;
+``img_aug_matrix`` maps original pixels to augmented pixels through its top-left 2x2 block and
+its translation ``[:2, 3]``; ``bda_matrix`` maps lidar coordinates to augmented lidar
+coordinates.
+"""
+from typing import Sequence, Tuple
+
+import torch
+import torch.nn.functional as F
+
+from ..utils.sparse_voxels import SparseVoxels
+
+NUM_CAMERA_PARAMS = 27
+
+
+def depth_bin_centres(depth_min: float, depth_max: float, depth_step: float) -> torch.Tensor:
+    """(D,) centres of the depth bins ``[depth_min + i * step, depth_min + (i + 1) * step)``.
+
+    Args:
+        depth_min (float): lower edge of the first bin (m).
+        depth_max (float): upper edge of the last bin (m).
+        depth_step (float): bin width (m).
+
+    Returns:
+        torch.Tensor: (D,) float32 bin centres.
+    """
+    num_bins = int(round((depth_max - depth_min) / depth_step))
+    if num_bins <= 0:
+        raise ValueError(f'lss_functional.py: empty depth range [{depth_min}, {depth_max}) '
+                         f'with step {depth_step}')
+    return depth_min + depth_step * (torch.arange(num_bins, dtype=torch.float32) + 0.5)
+
+
+def frustum_points(image_size: Tuple[int, int], feature_size: Tuple[int, int],
+                   depths: torch.Tensor) -> torch.Tensor:
+    """Frustum of one camera in augmented-image pixel coordinates.
+
+    Each image-feature cell ``(i, j)`` looks along the ray through the centre of the pixel
+    patch it covers: ``u = (j + 0.5) * W / w - 0.5`` (pixel centres at integers).
+
+    Args:
+        image_size (tuple[int, int]): (H, W) augmented image size.
+        feature_size (tuple[int, int]): (h, w) image feature size.
+        depths (torch.Tensor): (D,) depths of the bins.
+
+    Returns:
+        torch.Tensor: (D, h, w, 3) rows ``[u, v, d]``.
+    """
+    (img_h, img_w), (feat_h, feat_w) = image_size, feature_size
+    us = (torch.arange(feat_w, dtype=torch.float32) + 0.5) * (img_w / feat_w) - 0.5
+    vs = (torch.arange(feat_h, dtype=torch.float32) + 0.5) * (img_h / feat_h) - 0.5
+    d, v, u = torch.meshgrid(depths.float(), vs, us, indexing='ij')  # (D, h, w) each
+    return torch.stack([u, v, d], dim=-1)  # (D, h, w, 3)
+
+
+def frustum_to_lidar(frustum: torch.Tensor, cam2img: torch.Tensor, cam2lidar: torch.Tensor,
+                     img_aug_matrix: torch.Tensor, bda_matrix: torch.Tensor) -> torch.Tensor:
+    """Map frustum points of augmented images to augmented lidar coordinates.
+
+    ``p = bda @ cam2lidar @ inv(cam2img) @ [u0 * d, v0 * d, d, 1]`` where
+    ``(u0, v0) = inv(A) @ ([u, v] - t)`` undoes the image augmentation ``A = aug[:2, :2]``,
+    ``t = aug[:2, 3]``.
+
+    Args:
+        frustum (torch.Tensor): (D, h, w, 3) ``[u, v, d]`` from :func:`frustum_points`.
+        cam2img (torch.Tensor): (B, N, 4, 4) intrinsics padded to 4x4.
+        cam2lidar (torch.Tensor): (B, N, 4, 4) camera to lidar.
+        img_aug_matrix (torch.Tensor): (B, N, 4, 4) original to augmented pixels.
+        bda_matrix (torch.Tensor): (B, 4, 4) lidar to augmented lidar.
+
+    Returns:
+        torch.Tensor: (B, N, D, h, w, 3) xyz in the (augmented) lidar frame.
+    """
+    aug_rot = img_aug_matrix[..., :2, :2]  # (B, N, 2, 2)
+    aug_trans = img_aug_matrix[..., :2, 3]  # (B, N, 2)
+    uv = frustum[..., :2] - aug_trans[:, :, None, None, None, :]  # (B, N, D, h, w, 2)
+    uv = torch.einsum('bnij,bndhwj->bndhwi', torch.inverse(aug_rot), uv)
+    depth = frustum[..., 2].expand(uv.shape[:-1])  # (B, N, D, h, w)
+    homog = torch.stack([uv[..., 0] * depth, uv[..., 1] * depth, depth,
+                         torch.ones_like(depth)],
+                        dim=-1)  # (B, N, D, h, w, 4)
+    img2lidar = bda_matrix[:, None] @ cam2lidar @ torch.inverse(cam2img)  # (B, N, 4, 4)
+    points = torch.einsum('bnij,bndhwj->bndhwi', img2lidar, homog)
+    return points[..., :3]
+
+
+def voxel_indices(points: torch.Tensor, point_cloud_range: Sequence[float],
+                  grid_size: Sequence[int]) -> Tuple[torch.Tensor, torch.Tensor]:
+    """Integer voxel indices of points and whether they fall inside the grid.
+
+    Args:
+        points (torch.Tensor): (..., 3) xyz.
+        point_cloud_range (Sequence[float]): [x_min, y_min, z_min, x_max, y_max, z_max].
+        grid_size (Sequence[int]): (X, Y, Z).
+
+    Returns:
+        tuple[torch.Tensor, torch.Tensor]: (..., 3) long indices and (...,) bool inside mask.
+    """
+    lower = points.new_tensor(point_cloud_range[:3])
+    upper = points.new_tensor(point_cloud_range[3:])
+    sizes = points.new_tensor(grid_size)
+    indices = torch.floor((points - lower) / ((upper - lower) / sizes)).long()
+    inside = ((indices >= 0) & (indices < sizes.long())).all(dim=-1)
+    return indices, inside
+
+
+def voxel_pooling(points: torch.Tensor, feats: torch.Tensor, point_cloud_range: Sequence[float],
+                  grid_size: Sequence[int]) -> SparseVoxels:
+    """Sum point features into the voxels they fall in; keep only voxels that got a point.
+
+    Points outside the grid are dropped. No dense grid is built: points are keyed by their
+    linearised voxel id, ``torch.unique`` gives the active voxels and ``index_add_`` sums.
+
+    Args:
+        points (torch.Tensor): (B, P, 3) xyz (any point axes flattened into P).
+        feats (torch.Tensor): (B, P, C) point features.
+        point_cloud_range (Sequence[float]): [x_min, y_min, z_min, x_max, y_max, z_max].
+        grid_size (Sequence[int]): (X, Y, Z).
+
+    Returns:
+        SparseVoxels: V active voxels, coords ``[b, x, y, z]`` sorted by linear id.
+    """
+    if points.shape[:2] != feats.shape[:2]:
+        raise ValueError(f'lss_functional.py: points {tuple(points.shape)} and feats '
+                         f'{tuple(feats.shape)} disagree on (B, P)')
+    batch_size, _, channels = feats.shape
+    x_size, y_size, z_size = (int(s) for s in grid_size)
+    indices, inside = voxel_indices(points, point_cloud_range, grid_size)  # (B, P, 3), (B, P)
+    batch_idx = torch.arange(batch_size, device=points.device)[:, None].expand_as(inside)
+    batch_idx, indices, kept = batch_idx[inside], indices[inside], feats[inside]  # (P', ...)
+    linear = ((batch_idx * x_size + indices[:, 0]) * y_size + indices[:, 1]) * z_size \
+        + indices[:, 2]  # (P',)
+    unique_ids, inverse = torch.unique(linear, return_inverse=True)  # (V,), (P',)
+    pooled = kept.new_zeros(unique_ids.numel(), channels).index_add_(0, inverse, kept)
+    z = unique_ids % z_size
+    y = (unique_ids // z_size) % y_size
+    x = (unique_ids // (z_size * y_size)) % x_size
+    b = unique_ids // (z_size * y_size * x_size)
+    coords = torch.stack([b, x, y, z], dim=1).int()  # (V, 4)
+    return SparseVoxels(coords, pooled, (x_size, y_size, z_size), batch_size)
+
+
+def camera_params_vector(cam2img: torch.Tensor, cam2lidar: torch.Tensor,
+                         img_aug_matrix: torch.Tensor, bda_matrix: torch.Tensor) -> torch.Tensor:
+    """The 27 camera parameters that gate the depth net (BEVDepth-style).
+
+    ``[fx, fy, cx, cy]``, the image augmentation ``[a00, a01, t0, a10, a11, t1]``, the BDA
+    ``[b00, b01, b10, b11, b22]`` and the top 3x4 rows of ``cam2lidar``.
+
+    Args:
+        cam2img (torch.Tensor): (B, N, 4, 4).
+        cam2lidar (torch.Tensor): (B, N, 4, 4).
+        img_aug_matrix (torch.Tensor): (B, N, 4, 4).
+        bda_matrix (torch.Tensor): (B, 4, 4).
+
+    Returns:
+        torch.Tensor: (B, N, 27).
+    """
+    intrinsics = torch.stack(
+        [cam2img[..., 0, 0], cam2img[..., 1, 1], cam2img[..., 0, 2], cam2img[..., 1, 2]],
+        dim=-1)  # (B, N, 4)
+    aug = img_aug_matrix[..., :2, [0, 1, 3]].flatten(-2)  # (B, N, 6)
+    bda = bda_matrix[:, [0, 0, 1, 1, 2], [0, 1, 0, 1, 2]]  # (B, 5)
+    bda = bda[:, None].expand(-1, cam2img.shape[1], -1)  # (B, N, 5)
+    extrinsics = cam2lidar[..., :3, :].flatten(-2)  # (B, N, 12)
+    return torch.cat([intrinsics, aug, bda, extrinsics], dim=-1)
+
+
+def downsample_depth(gt_depth: torch.Tensor, downsample: int) -> torch.Tensor:
+    """Min-pool a metric depth map over ``downsample x downsample`` patches, ignoring zeros.
+
+    Args:
+        gt_depth (torch.Tensor): (B, N, H, W) metric depth, 0 where no LiDAR point.
+        downsample (int): patch size.
+
+    Returns:
+        torch.Tensor: (B, N, h, w) nearest valid depth per patch, 0 where the patch is empty.
+    """
+    batch_size, num_cams, img_h, img_w = gt_depth.shape
+    if img_h % downsample or img_w % downsample:
+        raise ValueError(f'lss_functional.py: depth map {img_h}x{img_w} is not divisible by '
+                         f'the downsample factor {downsample}')
+    depth = torch.where(gt_depth > 0, gt_depth, torch.full_like(gt_depth, float('inf')))
+    depth = depth.view(batch_size, num_cams, img_h // downsample, downsample, img_w // downsample,
+                       downsample)  # (B, N, h, s, w, s)
+    depth = depth.amin(dim=(3, 5))  # (B, N, h, w)
+    return torch.where(torch.isinf(depth), torch.zeros_like(depth), depth)
+
+
+def depth_loss(gt_depth: torch.Tensor, depth_probs: torch.Tensor, depth_min: float,
+               depth_step: float, downsample: int) -> torch.Tensor:
+    """BCE between predicted depth distributions and the one-hot GT depth bin.
+
+    Patches without LiDAR depth or with depth outside the bins are ignored; the summed BCE
+    is divided by the number of valid patches.
+
+    Args:
+        gt_depth (torch.Tensor): (B, N, H, W) metric depth, 0 where no LiDAR point.
+        depth_probs (torch.Tensor): (B, N, D, h, w) softmax over D.
+        depth_min (float): lower edge of the first bin (m).
+        depth_step (float): bin width (m).
+        downsample (int): image-to-feature stride.
+
+    Returns:
+        torch.Tensor: scalar loss.
+    """
+    num_bins = depth_probs.shape[2]
+    depth = downsample_depth(gt_depth, downsample)  # (B, N, h, w)
+    if depth.shape[2:] != depth_probs.shape[3:]:
+        raise ValueError(f'lss_functional.py: pooled GT depth {tuple(depth.shape)} does not '
+                         f'match depth predictions {tuple(depth_probs.shape)}')
+    bins = torch.floor((depth - depth_min) / depth_step).long()  # (B, N, h, w)
+    valid = (depth > 0) & (bins >= 0) & (bins < num_bins)
+    target = F.one_hot(bins[valid], num_bins).to(depth_probs.dtype)  # (M, D)
+    probs = depth_probs.permute(0, 1, 3, 4, 2)[valid]  # (M, D)
+    loss = F.binary_cross_entropy(probs.clamp(1e-6, 1 - 1e-6), target, reduction='sum')
+    return loss / max(1.0, float(valid.sum()))

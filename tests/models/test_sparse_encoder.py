@@ -1,0 +1,77 @@
+"""Tests of the sparse U-Net encoder: grid sizes of REFERENCE sec 1 at real resolution for both
+datasets, active-set behaviour and gradients."""
+import pytest
+import torch
+
+pytest.importorskip('spconv.pytorch', reason='spconv is needed for the sparse encoder')
+pytest.importorskip('mmdet3d', reason='mmdet3d is needed to register the encoder')
+
+from projects.spot_occ.models.backbones import SparseUNetEncoder  # noqa: E402
+from projects.spot_occ.models.utils.sparse_voxels import SparseVoxels  # noqa: E402
+
+
+def random_voxels(grid, num_voxels, channels, batch_size=1, seed=0):
+    """``num_voxels`` distinct random active voxels per sample."""
+    generator = torch.Generator().manual_seed(seed)
+    coords = []
+    for b in range(batch_size):
+        flat = torch.randperm(grid[0] * grid[1] * grid[2], generator=generator)[:num_voxels]
+        x, rest = flat // (grid[1] * grid[2]), flat % (grid[1] * grid[2])
+        coords.append(torch.stack([torch.full_like(x, b), x, rest // grid[2], rest % grid[2]], 1))
+    coords = torch.cat(coords).int()
+    feats = torch.randn(coords.shape[0], channels, generator=generator)
+    return SparseVoxels(coords, feats, grid, batch_size)
+
+
+@pytest.mark.parametrize('grid, expected', [
+    ((128, 128, 10), [(128, 128, 10), (64, 64, 5), (32, 32, 3), (16, 16, 2)]),
+    ((128, 128, 16), [(128, 128, 16), (64, 64, 8), (32, 32, 4), (16, 16, 2)]),
+])
+def test_grid_sizes_of_both_datasets(grid, expected):
+    encoder = SparseUNetEncoder(
+        in_channels=8,
+        channels=(8, 16, 32, 32),
+        num_blocks=(1, 1, 0, 0),
+        completion=(True, True, True, False)).eval()
+    outputs = encoder(random_voxels(grid, 40, 8, batch_size=2))
+    assert [o.spatial_shape for o in outputs] == expected
+    assert [o.num_channels for o in outputs] == [8, 16, 32, 32]
+    assert all(o.batch_size == 2 for o in outputs)
+    for o in outputs:
+        assert (o.coords[:, 1:] < torch.tensor(o.spatial_shape)).all()
+
+
+def test_completion_grows_the_active_set_and_blocks_keep_it():
+    voxels = random_voxels((32, 32, 8), 20, 4)
+    grows = SparseUNetEncoder(
+        in_channels=4, channels=(4, 4), num_blocks=(1, 1), completion=(True, False)).eval()
+    keeps = SparseUNetEncoder(
+        in_channels=4, channels=(4, 4), num_blocks=(1, 1), completion=(False, False)).eval()
+    assert keeps(voxels)[0].coords.shape[0] == 20
+    grown = grows(voxels)[0]
+    assert grown.coords.shape[0] > 20
+    before = {tuple(c) for c in voxels.coords.tolist()}
+    assert before <= {tuple(c) for c in grown.coords.tolist()}
+
+
+@pytest.mark.slow
+def test_real_channels_nuscenes_forward_and_backward():
+    import projects.spot_occ.compat  # noqa: F401  (spconv CPU backward)
+    encoder = SparseUNetEncoder(
+        in_channels=128,
+        channels=(128, 256, 512, 1024),
+        num_blocks=(2, 2, 0, 0),
+        completion=(True, True, True, False))
+    voxels = random_voxels((128, 128, 10), 20, 128)
+    voxels.feats.requires_grad_(True)
+    outputs = encoder(voxels)
+    assert outputs[-1].spatial_shape == (16, 16, 2) and outputs[-1].num_channels == 1024
+    sum(o.feats.sum() for o in outputs).backward()
+    assert all(p.grad is not None for p in encoder.parameters())
+
+
+def test_rejects_wrong_channels():
+    encoder = SparseUNetEncoder(
+        in_channels=4, channels=(4, ), num_blocks=(0, ), completion=(False, ))
+    with pytest.raises(ValueError, match='sparse_unet_encoder.py'):
+        encoder(random_voxels((8, 8, 8), 5, 3))

@@ -1,0 +1,207 @@
+"""Tests of the LSS view transformer: geometry with real nuScenes calibration, voxel pooling
+against a python-loop reference, the depth loss and the module's shapes."""
+import os.path as osp
+import pickle
+
+import numpy as np
+import pytest
+import torch
+
+pytest.importorskip('mmdet3d', reason='mmdet3d is needed to register the view transformer')
+
+from projects.spot_occ.models.view_transformers import LSSViewTransformer  # noqa: E402
+from projects.spot_occ.models.view_transformers.lss_functional import (  # noqa: E402
+    camera_params_vector, depth_bin_centres, depth_loss, downsample_depth, frustum_points,
+    frustum_to_lidar, voxel_pooling)
+
+NUS_DIR = '/work/shared/data/real_samples/nuscenes'
+NUS_RANGE = [-51.2, -51.2, -5.0, 51.2, 51.2, 3.0]
+NUS_LSS_GRID = (128, 128, 10)
+
+
+def nuscenes_cameras():
+    """(N, 4, 4) cam2img and cam2lidar of the first real nuScenes sample, and its lidar file."""
+    with open(osp.join(NUS_DIR, 'nus_info.pkl'), 'rb') as f:
+        sample = pickle.load(f)['data_list'][0]
+    cam2img, cam2lidar = [], []
+    for cam in sample['images'].values():
+        intrinsics = np.eye(4)
+        intrinsics[:3, :3] = np.asarray(cam['cam2img'])
+        cam2img.append(intrinsics)
+        cam2lidar.append(np.linalg.inv(np.asarray(cam['lidar2cam'])))
+    lidar_file = osp.join(NUS_DIR, 'samples/LIDAR_TOP', sample['lidar_points']['lidar_path'])
+    return (torch.tensor(np.stack(cam2img)), torch.tensor(np.stack(cam2lidar)), lidar_file)
+
+
+def image_aug(scale: float, crop_top: float, flip_width: float = None, angle: float = 0.):
+    """(4, 4) img_aug_matrix: resize by ``scale``, crop, optional flip, rotation (radians)."""
+    pixel_map = np.diag([scale, scale, 1.])
+    pixel_map[1, 2] = -crop_top
+    if flip_width is not None:
+        pixel_map = np.array([[-1., 0., flip_width - 1], [0., 1., 0.], [0., 0., 1.]]) @ pixel_map
+    rot = np.array([[np.cos(angle), np.sin(angle), 0.], [-np.sin(angle),
+                                                         np.cos(angle), 0.], [0., 0., 1.]])
+    pixel_map = rot @ pixel_map
+    matrix = np.eye(4)
+    matrix[:2, :2], matrix[:2, 3] = pixel_map[:2, :2], pixel_map[:2, 2]
+    return torch.tensor(matrix)
+
+
+def project(points, cam2img, cam2lidar, img_aug, bda):
+    """Lidar (augmented) points (P, 3) -> augmented pixels (P, 2) and depth (P,) (float64)."""
+    lidar2img = cam2img @ torch.inverse(cam2lidar) @ torch.inverse(bda)
+    homog = torch.cat([points, torch.ones_like(points[:, :1])], 1) @ lidar2img.T  # (P, 4)
+    depth = homog[:, 2]
+    uv = homog[:, :2] / depth[:, None]
+    uv = uv @ img_aug[:2, :2].T + img_aug[:2, 3]
+    return uv, depth
+
+
+def test_frustum_points_maps_back_to_its_pixel_and_depth():
+    cam2img, cam2lidar, _ = nuscenes_cameras()
+    num_cams = cam2img.shape[0]
+    augs = torch.stack([image_aug(0.44, 140.),
+                        image_aug(0.5, 180., flip_width=704., angle=0.09)] * 3)[:num_cams]
+    bda = torch.diag(torch.tensor([-1., 1., -1., 1.], dtype=torch.float64))
+    frustum = frustum_points((256, 704), (16, 44), depth_bin_centres(2., 58., 4.)).double()
+    points = frustum_to_lidar(frustum, cam2img[None], cam2lidar[None], augs[None], bda[None])
+    assert points.shape == (1, num_cams, 14, 16, 44, 3)
+    for cam in range(num_cams):
+        uv, depth = project(points[0, cam].reshape(-1, 3), cam2img[cam], cam2lidar[cam], augs[cam],
+                            bda)
+        torch.testing.assert_close(uv, frustum[..., :2].reshape(-1, 2), atol=1e-6, rtol=0)
+        torch.testing.assert_close(depth, frustum[..., 2].reshape(-1), atol=1e-6, rtol=0)
+
+
+def test_real_lidar_point_lands_in_its_voxel():
+    cam2img, cam2lidar, lidar_file = nuscenes_cameras()
+    points = torch.tensor(
+        np.fromfile(lidar_file, dtype=np.float32).reshape(-1, 5)[:, :3], dtype=torch.float64)
+    aug, bda = image_aug(0.44, 140.), torch.eye(4, dtype=torch.float64)
+    hits = 0
+    for cam in range(cam2img.shape[0]):
+        uv, depth = project(points, cam2img[cam], cam2lidar[cam], aug, bda)
+        seen = (depth > 1.) & (uv[:, 0] >= 0) & (uv[:, 0] < 704) & (uv[:, 1] >= 0) & \
+            (uv[:, 1] < 256)
+        if not seen.any():
+            continue
+        frustum = torch.cat([uv[seen], depth[seen, None]], 1)[:, None, None]  # (P, 1, 1, 3)
+        lifted = frustum_to_lidar(frustum, cam2img[None, cam:cam + 1], cam2lidar[None, cam:cam + 1],
+                                  aug[None, None], bda[None])
+        lifted = lifted.reshape(-1, 3)
+        torch.testing.assert_close(lifted, points[seen], atol=1e-6, rtol=0)
+        voxels = voxel_pooling(lifted[None].float(), torch.ones(1, lifted.shape[0], 1), NUS_RANGE,
+                               NUS_LSS_GRID)
+        expected = np.floor((points[seen].numpy() - np.array(NUS_RANGE[:3])) / 0.8)
+        assert {tuple(c) for c in voxels.coords[:, 1:].tolist()} == \
+            {tuple(c) for c in expected.astype(int).tolist()}
+        hits += int(seen.sum())
+    assert hits > 10, 'too few real LiDAR points project into the cameras'
+
+
+def reference_pooling(points, feats, pc_range, grid):
+    """Slow, obviously correct: one python dict entry per voxel."""
+    sums = {}
+    size = [(pc_range[i + 3] - pc_range[i]) / grid[i] for i in range(3)]
+    for b in range(points.shape[0]):
+        for p in range(points.shape[1]):
+            idx = [
+                int(np.floor((float(points[b, p, i]) - pc_range[i]) / size[i])) for i in range(3)
+            ]
+            if all(0 <= idx[i] < grid[i] for i in range(3)):
+                key = (b, *idx)
+                sums[key] = sums.get(key, 0) + feats[b, p]
+    return sums
+
+
+def test_voxel_pooling_matches_python_loop_reference():
+    torch.manual_seed(0)
+    pc_range, grid = [-2., -2., -1., 2., 2., 1.], (4, 4, 2)
+    points = torch.rand(2, 300, 3) * 6 - 3  # about 30% of the points fall outside
+    feats = torch.randn(2, 300, 5)
+    voxels = voxel_pooling(points, feats, pc_range, grid)
+    expected = reference_pooling(points, feats, pc_range, grid)
+    got = {tuple(c): f for c, f in zip(voxels.coords.tolist(), voxels.feats)}
+    assert set(got) == set(expected)
+    for key, value in expected.items():
+        torch.testing.assert_close(got[key], value, atol=1e-5, rtol=1e-5)
+    assert voxels.coords.dtype == torch.int32 and voxels.spatial_shape == grid
+    assert len(got) < 2 * 4 * 4 * 2, 'only active voxels are returned'
+
+
+def test_voxel_pooling_drops_points_outside_and_keeps_only_active():
+    points = torch.tensor([[[0.5, 0.5, 0.5], [0.6, 0.6, 0.6], [5., 0., 0.], [-0.1, 0., 0.]]])
+    voxels = voxel_pooling(points, torch.ones(1, 4, 2), [0., 0., 0., 2., 2., 2.], (2, 2, 2))
+    assert voxels.coords.tolist() == [[0, 0, 0, 0]]
+    assert voxels.feats.tolist() == [[2., 2.]]
+
+
+def test_downsample_depth_is_min_over_nonzero():
+    depth = torch.zeros(1, 1, 4, 4)
+    depth[0, 0, 0, 0], depth[0, 0, 1, 1], depth[0, 0, 3, 3] = 5., 3., 7.
+    pooled = downsample_depth(depth, 2)
+    assert pooled[0, 0].tolist() == [[3., 0.], [0., 7.]]
+
+
+def test_depth_loss_is_small_for_correct_bins_and_ignores_invalid():
+    gt = torch.zeros(1, 1, 2, 4)
+    gt[0, 0, 0, 0], gt[0, 0, 0, 1], gt[0, 0, 1, 0] = 2.2, 3.9, 100.  # bins 0, 3, out of range
+    probs = torch.full((1, 1, 4, 2, 4), 0.25)
+    probs[0, 0, :, 0, 0] = torch.tensor([1., 0., 0., 0.])
+    probs[0, 0, :, 0, 1] = torch.tensor([0., 0., 0., 1.])
+    assert float(depth_loss(gt, probs, 2., 0.5, 1)) < 1e-4
+    probs[0, 0, :, 0, 1] = torch.tensor([1., 0., 0., 0.])
+    assert float(depth_loss(gt, probs, 2., 0.5, 1)) > 1.
+
+
+def test_camera_params_vector_layout():
+    cam2img = torch.eye(4)[None, None].repeat(1, 2, 1, 1)
+    cam2img[..., 0, 0], cam2img[..., 0, 2] = 100., 50.
+    params = camera_params_vector(cam2img,
+                                  torch.eye(4)[None, None].repeat(1, 2, 1, 1),
+                                  torch.eye(4)[None, None].repeat(1, 2, 1, 1),
+                                  torch.eye(4)[None])
+    assert params.shape == (1, 2, 27)
+    assert params[0, 0, :4].tolist() == [100., 1., 50., 0.]
+
+
+def tiny_view_transformer():
+    return LSSViewTransformer(
+        in_channels=8,
+        mid_channels=16,
+        context_channels=4,
+        image_size=(32, 64),
+        downsample=16,
+        depth_bins=(2., 58., 8.),
+        point_cloud_range=NUS_RANGE,
+        grid_size=(16, 16, 4))
+
+
+def test_view_transformer_shapes_and_batch_equivalence():
+    torch.manual_seed(0)
+    cam2img, cam2lidar, _ = nuscenes_cameras()
+    cameras = dict(
+        cam2img=cam2img.float()[None].repeat(2, 1, 1, 1),
+        cam2lidar=cam2lidar.float()[None].repeat(2, 1, 1, 1),
+        img_aug_matrix=image_aug(64 / 1600, 0.).float()[None, None].repeat(2, 6, 1, 1),
+        bda_matrix=torch.eye(4)[None].repeat(2, 1, 1))
+    model = tiny_view_transformer().eval()
+    feats = torch.randn(2, 6, 8, 2, 4)
+    voxels, depth_probs = model(feats, cameras)
+    assert depth_probs.shape == (2, 6, 7, 2, 4)
+    torch.testing.assert_close(depth_probs.sum(2), torch.ones(2, 6, 2, 4))
+    assert voxels.spatial_shape == (16, 16, 4) and voxels.num_channels == 4
+    assert 0 < voxels.coords.shape[0] < 2 * 16 * 16 * 4
+    single, _ = model(feats[1:], {k: v[1:] for k, v in cameras.items()})
+    second = voxels.coords[:, 0] == 1
+    assert torch.equal(voxels.coords[second, 1:], single.coords[:, 1:])
+    torch.testing.assert_close(voxels.feats[second], single.feats, atol=1e-5, rtol=1e-5)
+    gt_depth = torch.zeros(2, 6, 32, 64)
+    gt_depth[:, :, 5, 5] = 10.
+    assert model.get_depth_loss(gt_depth, depth_probs) > 0
+
+
+def test_view_transformer_rejects_wrong_feature_size():
+    model = tiny_view_transformer()
+    with pytest.raises(ValueError, match='lss_view_transformer.py'):
+        model(torch.randn(1, 1, 8, 3, 4), {})

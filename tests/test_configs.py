@@ -1,0 +1,109 @@
+"""Every config in configs/ loads and builds; the demo config trains one step with a gradient
+for every parameter (real SPOT head)."""
+import glob
+import os.path as osp
+import pickle
+
+import numpy as np
+import pytest
+import torch
+
+pytest.importorskip('mmdet3d', reason='mmdet3d is needed to build the configs')
+pytest.importorskip('spconv.pytorch', reason='spconv is needed for the sparse path')
+
+from mmdet3d.registry import MODELS  # noqa: E402
+from mmdet3d.structures import Det3DDataSample  # noqa: E402
+from mmengine.config import Config  # noqa: E402
+
+import projects.spot_occ  # noqa: E402,F401
+
+REPO_ROOT = osp.dirname(osp.dirname(osp.abspath(__file__)))
+CONFIGS = sorted(glob.glob(osp.join(REPO_ROOT, 'configs', '*.py')))
+NUS_INFO = '/work/shared/data/real_samples/nuscenes/nus_info.pkl'
+HEAD_MISSING = MODELS.get('SPOTHead') is None
+
+
+def load_model_cfg(path):
+    cfg = Config.fromfile(path)
+    cfg.model.img_backbone.init_cfg = None  # never download pretrained weights in tests
+    return cfg
+
+
+@pytest.mark.parametrize('path', CONFIGS, ids=[osp.basename(p) for p in CONFIGS])
+def test_config_builds(path):
+    if HEAD_MISSING:
+        pytest.skip('SPOTHead is not registered yet (projects/spot_occ/models/heads/spot_head.py)')
+    cfg = load_model_cfg(path)
+    model = MODELS.build(cfg.model)
+    head = model.occ_head
+    assert head.num_classes == cfg.num_classes
+    assert model.view_transformer.grid_size == tuple(s // head.upsample_factor
+                                                     for s in cfg.occ_size)
+    assert model.view_transformer.image_size == tuple(cfg.input_size)
+    assert cfg.train_dataloader.dataset.pipeline[1].final_size == cfg.input_size
+
+
+def demo_batch(cfg, batch_size=2, seed=0):
+    """A raw batch at the demo sizes with real nuScenes calibration and random GT."""
+    with open(NUS_INFO, 'rb') as f:
+        info = pickle.load(f)['data_list'][0]
+    cam2img, cam2lidar = [], []
+    for cam in info['images'].values():
+        intrinsics = np.eye(4)
+        intrinsics[:3, :3] = np.asarray(cam['cam2img'])
+        cam2img.append(intrinsics)
+        cam2lidar.append(np.linalg.inv(np.asarray(cam['lidar2cam'])))
+    cam2img, cam2lidar = np.stack(cam2img), np.stack(cam2lidar)
+    height, width = cfg.input_size
+    scale = width / 1600
+    aug = np.eye(4)
+    aug[0, 0] = aug[1, 1] = scale
+    aug[1, 3] = height - 900 * scale  # bottom crop
+    generator = torch.Generator().manual_seed(seed)
+    images, samples = [], []
+    for _ in range(batch_size):
+        images.append(
+            torch.randint(0, 255, (6, 3, height, width), dtype=torch.uint8, generator=generator))
+        sample = Det3DDataSample(
+            metainfo=dict(
+                cam2img=cam2img.astype(np.float32),
+                cam2lidar=cam2lidar.astype(np.float32),
+                lidar2img=(cam2img @ np.linalg.inv(cam2lidar)).astype(np.float32),
+                img_aug_matrix=np.repeat(aug[None], 6, 0).astype(np.float32),
+                bda_matrix=np.eye(4, dtype=np.float32),
+                img_shape=(height, width),
+                sample_idx=0))
+        depth = torch.rand(6, height, width, generator=generator) * 60
+        sample.gt_depth = depth * (torch.rand(6, height, width, generator=generator) < 0.2)
+        gt_occ = torch.zeros(cfg.occ_size, dtype=torch.uint8)
+        gt_occ[:, :, :3] = 11  # driveable surface
+        gt_occ[40:60, 40:70, 3:6] = 4  # a car
+        gt_occ[0:5] = 255
+        sample.gt_occ = gt_occ
+        samples.append(sample)
+    return dict(inputs=dict(img=images), data_samples=samples)
+
+
+@pytest.mark.skipif(HEAD_MISSING, reason='SPOTHead is not registered yet')
+@pytest.mark.slow
+def test_demo_training_step_gives_every_parameter_a_gradient():
+    torch.manual_seed(0)
+    cfg = load_model_cfg(osp.join(REPO_ROOT, 'configs', 'spot_occ_demo.py'))
+    model = MODELS.build(cfg.model)
+    model.train()
+    data = model.data_preprocessor(demo_batch(cfg, batch_size=1), training=True)
+    losses = model(**data, mode='loss')
+    assert 'loss_depth' in losses and 'loss_cls' in losses
+    total = sum(v for v in losses.values())
+    assert torch.isfinite(total)
+    total.backward()
+    missing = [
+        name for name, p in model.named_parameters()
+        if p.requires_grad and (p.grad is None or not torch.isfinite(p.grad).all())
+    ]
+    assert not missing, f'parameters without gradient: {missing}'
+    model.eval()
+    with torch.no_grad():
+        samples = model(**model.data_preprocessor(demo_batch(cfg, batch_size=1)), mode='predict')
+    assert samples[0].pred_occ.shape == tuple(cfg.occ_size)
+    assert samples[0].pred_occ.dtype == torch.uint8

@@ -1,0 +1,232 @@
+"""SPOT vs SparseOcc-style masked vs plain dense cross-attention in the same head.
+
+    python tools/benchmark.py head [--dataset nus kitti] [--mode inference|train]
+        [--variants spot spot_unguided masked dense] [--active-fraction 0.5]
+        [--repeats 3] [--warmup 1] [--device cpu|cuda] [--scopes decoder predict]
+        [--threads N] [--dn] [--json PATH]
+
+Every variant gets identical random sparse features (same seed): Q=100, C=192, 6 heads,
+9 layers, levels 16x16x2 / 32x32x3 (KITTI x4) / 64x64x5 (x8) and mask features 128x128x10
+(x16), each with ``--active-fraction`` of the cells active. Variants: ``spot`` (paper:
+matching queries guided by their previous predicted masks, so the mask head runs after every
+layer), ``spot_unguided`` (released code: no guidance, mask head only after the last layer),
+``masked`` (SparseOcc: dense grids, masked attention, mask head every layer), ``dense`` (no
+mask, mask head only at the end).
+
+Scopes: inference mode times ``decoder`` (``head.forward`` under no_grad: queries to the last
+mask logits on the 128-grid) and ``predict`` (``head.predict``: decoder + chunked upsampling to
+GT resolution + class-weighted argmax); train mode times ``train_step`` (``head.loss`` +
+backward, real point counts, random GT).
+
+Timing: median over ``--repeats`` after ``--warmup`` runs (``torch.cuda.synchronize`` on
+CUDA). Peak memory: on CUDA ``max_memory_allocated`` minus the allocation before the run; on
+CPU each variant runs in its own subprocess (glibc ``MALLOC_MMAP_THRESHOLD_=65536`` so large
+frees return to the OS), the resident-set high-water mark is reset before every run
+(``/proc/self/clear_refs`` = 5) and the peak is ``VmHWM`` after the run minus ``VmRSS`` before;
+the max over repeats is reported.
+JSON: ``{"<dataset>/<variant>/<scope>": {"median_ms": .., "peak_mb": ..}}``.
+"""
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import time
+from typing import Callable, Dict, List
+
+import torch
+
+SCALES = dict(
+    nus=dict(levels=[(16, 16, 2), (32, 32, 3), (64, 64, 5)], mask=(128, 128, 10),
+             num_classes=17, factor=4),
+    kitti=dict(levels=[(16, 16, 2), (32, 32, 4), (64, 64, 8)], mask=(128, 128, 16),
+               num_classes=20, factor=2))
+VARIANTS = dict(spot=dict(cross_attn_type='spot', query_guidance='predicted'),
+                spot_unguided=dict(cross_attn_type='spot', query_guidance='none'),
+                masked=dict(cross_attn_type='masked'),
+                dense=dict(cross_attn_type='dense'))
+EMBED_DIMS = 192
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog='tools/benchmark.py head', description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument('--dataset', nargs='+', choices=list(SCALES), default=list(SCALES))
+    parser.add_argument('--variants', nargs='+', choices=list(VARIANTS), default=list(VARIANTS))
+    parser.add_argument('--mode', choices=['inference', 'train'], default='inference')
+    parser.add_argument('--active-fraction', type=float, default=0.5)
+    parser.add_argument('--repeats', type=int, default=3)
+    parser.add_argument('--warmup', type=int, default=1)
+    parser.add_argument('--device', choices=['cpu', 'cuda'], default='cpu')
+    parser.add_argument('--scopes', nargs='+', choices=['decoder', 'predict', 'train_step'],
+                        help='subset of the mode\'s scopes (default: all of them)')
+    parser.add_argument('--threads', type=int, help='torch intra-op threads (default: torch)')
+    parser.add_argument('--dn', action='store_true', help='train mode: enable DN queries')
+    parser.add_argument('--json', help='write the results here')
+    parser.add_argument('--worker', nargs=2, metavar=('DATASET', 'VARIANT'),
+                        help=argparse.SUPPRESS)
+    return parser.parse_args(argv)
+
+
+def random_voxels(shape, fraction: float, gen: torch.Generator, device):
+    from projects.spot_occ.models.utils.sparse_voxels import SparseVoxels
+    num_cells = shape[0] * shape[1] * shape[2]
+    cells = torch.randperm(num_cells, generator=gen)[:max(1, int(fraction * num_cells))]
+    xyz = torch.stack((cells // (shape[1] * shape[2]), cells // shape[2] % shape[1],
+                       cells % shape[2]), 1)
+    coords = torch.cat((torch.zeros_like(xyz[:, :1]), xyz), 1).int()
+    feats = torch.randn(coords.shape[0], EMBED_DIMS, generator=gen)
+    return SparseVoxels(coords.to(device), feats.to(device), shape, 1)
+
+
+def build_case(args, dataset: str, variant: str):
+    """Head, inputs and data sample of one (dataset, variant), identical seeds."""
+    from mmdet3d.registry import MODELS
+    from mmdet3d.structures import Det3DDataSample
+
+    import projects.spot_occ  # noqa: F401
+    scale = SCALES[dataset]
+    torch.manual_seed(0)
+    head = MODELS.build(dict(
+        type='SPOTHead', num_classes=scale['num_classes'], embed_dims=EMBED_DIMS,
+        upsample_factor=scale['factor'], **VARIANTS[variant],
+        dn_cfg=dict(type='DNQueryGenerator') if args.dn else None)).to(args.device)
+    gen = torch.Generator().manual_seed(1)
+    levels = [random_voxels(s, args.active_fraction, gen, args.device) for s in scale['levels']]
+    mask_features = random_voxels(scale['mask'], args.active_fraction, gen, args.device)
+    sample = Det3DDataSample()
+    gt_shape = [s * scale['factor'] for s in scale['mask']]
+    sample.gt_occ = torch.randint(0, scale['num_classes'], gt_shape, generator=gen,
+                                  dtype=torch.uint8).to(args.device)
+    return head, levels, mask_features, [sample]
+
+
+def scopes(args, head, levels, mask_features, samples) -> Dict[str, Callable[[], None]]:
+    if args.mode == 'train':
+        head.train()
+
+        def train_step():
+            sum(head.loss(levels, mask_features, samples).values()).backward()
+            head.zero_grad(set_to_none=True)
+        return dict(train_step=train_step)
+    head.eval()
+
+    def decoder():
+        with torch.no_grad():
+            head(levels, mask_features, samples)
+
+    def predict():
+        with torch.no_grad():
+            head.predict(levels, mask_features, samples)
+    return dict(decoder=decoder, predict=predict)
+
+
+def select_scopes(args, *case) -> Dict[str, Callable[[], None]]:
+    available = scopes(args, *case)
+    chosen = args.scopes or list(available)
+    unknown = set(chosen) - set(available)
+    if unknown:
+        raise SystemExit(f'tools/benchmarks/head.py: scopes {sorted(unknown)} do not exist in '
+                         f'{args.mode} mode (available: {sorted(available)})')
+    return {name: available[name] for name in chosen}
+
+
+def _proc_kb(field: str) -> int:
+    with open('/proc/self/status') as status:
+        for line in status:
+            if line.startswith(field + ':'):
+                return int(line.split()[1])
+    raise RuntimeError(f'tools/benchmarks/head.py: no {field} in /proc/self/status')
+
+
+def measure(fn: Callable[[], None], device: str, repeats: int, warmup: int) -> Dict[str, float]:
+    """Median ms and peak MB of ``fn`` (module docstring)."""
+    for _ in range(warmup):
+        fn()
+    times, peaks = [], []
+    for _ in range(repeats):
+        if device == 'cuda':
+            torch.cuda.synchronize()
+            torch.cuda.reset_peak_memory_stats()
+            base = torch.cuda.memory_allocated()
+        else:
+            with open('/proc/self/clear_refs', 'w') as refs:
+                refs.write('5')
+            base = _proc_kb('VmRSS') * 1024
+        start = time.perf_counter()
+        fn()
+        if device == 'cuda':
+            torch.cuda.synchronize()
+            peak = torch.cuda.max_memory_allocated()
+        else:
+            peak = _proc_kb('VmHWM') * 1024
+        times.append((time.perf_counter() - start) * 1e3)
+        peaks.append((peak - base) / 2**20)
+    return dict(median_ms=statistics.median(times), peak_mb=max(peaks))
+
+
+def run_worker(args) -> None:
+    dataset, variant = args.worker
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    case = build_case(args, dataset, variant)
+    result = {scope: measure(fn, args.device, args.repeats, args.warmup)
+              for scope, fn in select_scopes(args, *case).items()}
+    print('RESULT ' + json.dumps(result))
+
+
+def run_case(args, argv: List[str], dataset: str, variant: str) -> Dict[str, dict]:
+    if args.device == 'cuda':
+        case = build_case(args, dataset, variant)
+        return {scope: measure(fn, 'cuda', args.repeats, args.warmup)
+                for scope, fn in select_scopes(args, *case).items()}
+    env = dict(os.environ, MALLOC_MMAP_THRESHOLD_='65536')
+    cmd = [sys.executable, '-m', 'tools.benchmarks.head', *argv, '--worker', dataset, variant]
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    proc = subprocess.run(cmd, env=env, cwd=root, capture_output=True, text=True)
+    lines = [line for line in proc.stdout.splitlines() if line.startswith('RESULT ')]
+    if proc.returncode or not lines:
+        raise RuntimeError(f'tools/benchmarks/head.py: worker {dataset}/{variant} failed:\n'
+                           f'{proc.stderr[-3000:]}')
+    return json.loads(lines[-1][len('RESULT '):])
+
+
+def report(results: Dict[str, Dict[str, dict]], dataset: str) -> None:
+    print(f'\n== {dataset} ==')
+    print(f'{"variant":<15}{"scope":<12}{"median ms":>12}{"peak MB":>12}'
+          f'{"masked/x time":>15}{"masked/x mem":>14}')
+    for variant, by_scope in results.items():
+        for scope, res in by_scope.items():
+            ref = results.get('masked', {}).get(scope)
+            ratios = ('' if ref is None else
+                      f'{ref["median_ms"] / res["median_ms"]:>15.2f}'
+                      f'{ref["peak_mb"] / max(res["peak_mb"], 1e-6):>14.2f}')
+            print(f'{variant:<15}{scope:<12}{res["median_ms"]:>12.1f}{res["peak_mb"]:>12.1f}'
+                  + ratios)
+
+
+def main(argv=None) -> dict:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = parse_args(argv)
+    if args.worker:
+        run_worker(args)
+        return {}
+    if args.device == 'cuda' and not torch.cuda.is_available():
+        raise SystemExit('tools/benchmarks/head.py: --device cuda but CUDA is not available')
+    print(f'mode={args.mode} device={args.device} active_fraction={args.active_fraction} '
+          f'repeats={args.repeats} warmup={args.warmup} dn={args.dn} threads={args.threads}')
+    flat = {}
+    for dataset in args.dataset:
+        results = {variant: run_case(args, argv, dataset, variant) for variant in args.variants}
+        report(results, dataset)
+        flat.update({f'{dataset}/{variant}/{scope}': res
+                     for variant, by_scope in results.items() for scope, res in by_scope.items()})
+    if args.json:
+        with open(args.json, 'w') as out:
+            json.dump(flat, out, indent=2)
+    return flat
+
+
+if __name__ == '__main__':
+    main()
