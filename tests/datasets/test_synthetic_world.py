@@ -140,7 +140,7 @@ def test_rendered_depth_is_first_occupied_voxel(nus_scene):
         points = center + flat[hit_pixels, None] * dirs[hit_pixels]  # (12, 3)
         proj = np.c_[points, np.ones(len(points))] @ cam.lidar2img.T
         np.testing.assert_allclose(proj[:, 2], flat[hit_pixels], rtol=1e-4)
-        np.testing.assert_allclose(proj[:, :2] / proj[:, 2:3], np.c_[u, v] + 0.5, atol=1e-3)
+        np.testing.assert_allclose(proj[:, :2] / proj[:, 2:3], np.c_[u, v], atol=1e-3)
 
 
 def test_lidar_agrees_with_rendered_depth(nus_scene):

@@ -1,6 +1,7 @@
 """Camera and LiDAR simulation by ray casting the labelled voxel grid.
 
-Cameras: one ray per pixel centre ``(u + 0.5, v + 0.5)``, ``dir = M^-1 [u, v, 1]`` with
+Cameras: one ray per pixel centre, on integer pixel coordinates ``(u, v)`` as in OpenCV and
+the rest of the data layer, ``dir = M^-1 [u, v, 1]`` with
 ``lidar2img = [M | p]``, so the ray parameter of the first solid voxel IS the pixel's depth
 (the third coordinate of ``lidar2img @ X``, as for LiDAR depth maps). Colour = class colour x
 per-voxel texture noise x Lambert shading of the entered face, faded into haze with distance;
@@ -47,7 +48,7 @@ def pixel_rays(lidar2img: np.ndarray, img_size: Tuple[int, int]
     height, width = img_size
     m_inv = np.linalg.inv(lidar2img[:3, :3])
     center = -m_inv @ lidar2img[:3, 3]
-    v, u = np.meshgrid(np.arange(height) + 0.5, np.arange(width) + 0.5, indexing='ij')
+    v, u = np.meshgrid(np.arange(height), np.arange(width), indexing='ij')
     pix = np.stack([u.ravel(), v.ravel(), np.ones(u.size)], 1)  # (H*W, 3)
     return center, pix @ m_inv.T
 
