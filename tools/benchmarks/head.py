@@ -23,8 +23,9 @@ CUDA). Peak memory: on CUDA ``max_memory_allocated`` minus the allocation before
 CPU each variant runs in its own subprocess (glibc ``MALLOC_MMAP_THRESHOLD_=65536`` so large
 frees return to the OS), the resident-set high-water mark is reset before every run
 (``/proc/self/clear_refs`` = 5) and the peak is ``VmHWM`` after the run minus ``VmRSS`` before;
-the max over repeats is reported.
-JSON: ``{"<dataset>/<variant>/<scope>": {"median_ms": .., "peak_mb": ..}}``.
+the max over repeats is reported. ``cpu_ms`` (median process CPU time, all threads) is
+printed beside the wall time: on a shared machine it is the steadier number.
+JSON: ``{"<dataset>/<variant>/<scope>": {"median_ms": .., "peak_mb": .., "cpu_ms": ..}}``.
 """
 import argparse
 import json
@@ -144,7 +145,7 @@ def measure(fn: Callable[[], None], device: str, repeats: int, warmup: int) -> D
     """Median ms and peak MB of ``fn`` (module docstring)."""
     for _ in range(warmup):
         fn()
-    times, peaks = [], []
+    times, cpu_times, peaks = [], [], []
     for _ in range(repeats):
         if device == 'cuda':
             torch.cuda.synchronize()
@@ -154,7 +155,7 @@ def measure(fn: Callable[[], None], device: str, repeats: int, warmup: int) -> D
             with open('/proc/self/clear_refs', 'w') as refs:
                 refs.write('5')
             base = _proc_kb('VmRSS') * 1024
-        start = time.perf_counter()
+        start, cpu_start = time.perf_counter(), time.process_time()
         fn()
         if device == 'cuda':
             torch.cuda.synchronize()
@@ -162,8 +163,10 @@ def measure(fn: Callable[[], None], device: str, repeats: int, warmup: int) -> D
         else:
             peak = _proc_kb('VmHWM') * 1024
         times.append((time.perf_counter() - start) * 1e3)
+        cpu_times.append((time.process_time() - cpu_start) * 1e3)
         peaks.append((peak - base) / 2**20)
-    return dict(median_ms=statistics.median(times), peak_mb=max(peaks))
+    return dict(median_ms=statistics.median(times), peak_mb=max(peaks),
+                cpu_ms=statistics.median(cpu_times))
 
 
 def run_worker(args) -> None:
@@ -194,16 +197,17 @@ def run_case(args, argv: List[str], dataset: str, variant: str) -> Dict[str, dic
 
 def report(results: Dict[str, Dict[str, dict]], dataset: str) -> None:
     print(f'\n== {dataset} ==')
-    print(f'{"variant":<15}{"scope":<12}{"median ms":>12}{"peak MB":>12}'
-          f'{"masked/x time":>15}{"masked/x mem":>14}')
+    print(f'{"variant":<15}{"scope":<12}{"median ms":>12}{"cpu ms":>10}{"peak MB":>10}'
+          f'{"masked/x time":>15}{"masked/x cpu":>14}{"masked/x mem":>14}')
     for variant, by_scope in results.items():
         for scope, res in by_scope.items():
             ref = results.get('masked', {}).get(scope)
             ratios = ('' if ref is None else
                       f'{ref["median_ms"] / res["median_ms"]:>15.2f}'
+                      f'{ref["cpu_ms"] / max(res["cpu_ms"], 1e-6):>14.2f}'
                       f'{ref["peak_mb"] / max(res["peak_mb"], 1e-6):>14.2f}')
-            print(f'{variant:<15}{scope:<12}{res["median_ms"]:>12.1f}{res["peak_mb"]:>12.1f}'
-                  + ratios)
+            print(f'{variant:<15}{scope:<12}{res["median_ms"]:>12.1f}{res["cpu_ms"]:>10.1f}'
+                  f'{res["peak_mb"]:>10.1f}' + ratios)
 
 
 def main(argv=None) -> dict:

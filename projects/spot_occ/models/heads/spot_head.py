@@ -1,0 +1,302 @@
+"""SPOT head: a Mask2Former-style decoder over sparse voxel levels (paper sec. III).
+
+Glossary: B batch, Q matching queries, D DN queries, L = D + Q decoder queries, C channels,
+K classes (empty included; K + 1 class logits, "no object" last), V_b active voxels of sample
+b on the mask-feature grid, G cells of a level's dense grid, S = num_layers + 1 prediction sets.
+
+Layer i reads level ``i % num_levels`` (coarse to fine). Predictions (class logits, and mask
+logits = MLP(query) . mask-feature voxel features) are made before the first layer and after
+every layer. Cross-attention guidance (``key_mask``, ``True`` = may attend) comes from the
+previous prediction set, max-pooled to the level (a cell is allowed when one of its active
+mask-grid voxels has sigmoid >= 0.5; inactive voxels never allow a cell): for matching
+queries when ``query_guidance='predicted'`` (paper; SparseOcc's masked attention), for DN
+queries from their GT masks (see ``DNQueryGenerator``). At inference the mask head runs only
+where needed: the last set, plus every set when guidance needs it (``query_guidance=
+'predicted'``: 10 mask predictions of Q x V; ``'none'``: 1) or ``return_layer_masks``.
+"""
+from typing import Dict, List, Optional, Sequence, Tuple
+
+import torch
+from mmdet.models.layers.transformer import MLP
+from mmengine.model import BaseModule
+from torch import nn
+
+from mmdet3d.registry import MODELS
+from ..layers.level_memory import LevelMemory, MaskFeatureGrid
+from ..layers.mask_pooling import class_presence_per_cell, level_cell_index, pool_masks_to_level
+from ..layers.semantic_inference import semantic_from_sparse_masks
+from ..losses.mask_set_criterion import gt_object_labels
+from ..utils.sparse_voxels import SparseVoxels
+from .dn_query_generator import DNMeta
+
+CROSS_ATTN_TYPES = ('spot', 'masked', 'dense')
+DEFAULT_GUIDANCE = dict(spot='predicted', masked='predicted', dense='none')
+Predictions = Tuple[List[torch.Tensor], List[List[torch.Tensor]], Optional[DNMeta]]
+
+
+@MODELS.register_module()
+class SPOTHead(BaseModule):
+    """Sparse prototype-guided transformer decoder head.
+
+    Args:
+        num_classes (int): K, empty included (17 nuScenes, 20 KITTI).
+        embed_dims (int): C, also the channels of every input level. Defaults to 192.
+        num_queries (int): Q. Defaults to 100.
+        num_heads (int): attention heads. Defaults to 6.
+        num_layers (int): decoder layers. Defaults to 9.
+        num_levels (int): pyramid levels read cyclically. Defaults to 3.
+        ffn_dims (int): FFN hidden width. Defaults to 1536.
+        dropout (float): Defaults to 0.0.
+        num_pos_feats (int): sine features per axis (3 * num_pos_feats == C). Defaults to 64.
+        cross_attn_type (str): ``'spot'``, ``'masked'`` (SparseOcc) or ``'dense'``.
+        topk_ratio (float): SPOT rho. Defaults to 0.08.
+        min_k (int): SPOT floor of k. Defaults to 10.
+        softmax_scale (str): SPOT ``'embed_dims'`` (paper) or ``'head_dims'`` (code).
+        chunk_size (int, optional): SPOT keys scored at once. Defaults to 8192.
+        query_guidance (str, optional): ``'predicted'`` or ``'none'`` for matching queries;
+            None = ``'predicted'`` for spot / masked, ``'none'`` for dense.
+        upsample_factor (int): GT / mask-grid resolution (4 nuScenes, 2 KITTI). Defaults to 4.
+        dn_cfg (dict, optional): ``DNQueryGenerator`` config without ``num_classes`` and
+            ``embed_dims`` (taken from here); None disables DN. Defaults to None.
+        dn_loss_layers (str): supervise DN on ``'all'`` sets (paper) or ``'first'`` (code).
+        criterion (dict): ``MaskSetCriterion`` config without ``num_classes`` and
+            ``upsample_factor``.
+        train_cfg (dict, optional): must be empty (nothing to configure).
+        test_cfg (dict, optional): ``return_layer_masks`` (bool, False), ``predict_chunk_size``
+            (int, 32768 output voxels per inference chunk).
+        init_cfg (dict, optional): Defaults to None.
+    """
+
+    def __init__(self, *, num_classes: int, embed_dims: int = 192, num_queries: int = 100,
+                 num_heads: int = 6, num_layers: int = 9, num_levels: int = 3,
+                 ffn_dims: int = 1536, dropout: float = 0.0, num_pos_feats: int = 64,
+                 cross_attn_type: str = 'spot', topk_ratio: float = 0.08, min_k: int = 10,
+                 softmax_scale: str = 'embed_dims', chunk_size: Optional[int] = 8192,
+                 query_guidance: Optional[str] = None, upsample_factor: int = 4,
+                 dn_cfg: Optional[dict] = None, dn_loss_layers: str = 'all',
+                 criterion: dict = dict(type='MaskSetCriterion'),
+                 train_cfg: Optional[dict] = None, test_cfg: Optional[dict] = None,
+                 init_cfg: Optional[dict] = None) -> None:
+        super().__init__(init_cfg=init_cfg)
+        self._check_args(cross_attn_type, query_guidance, dn_loss_layers, train_cfg, test_cfg)
+        self.num_classes = num_classes
+        self.num_queries = num_queries
+        self.num_heads = num_heads
+        self.num_levels = num_levels
+        self.num_pos_feats = num_pos_feats
+        self.upsample_factor = upsample_factor
+        self.query_guidance = query_guidance or DEFAULT_GUIDANCE[cross_attn_type]
+        self.dn_loss_layers = dn_loss_layers
+        self.test_cfg = dict(dict(return_layer_masks=False, predict_chunk_size=32768),
+                             **(test_cfg or {}))
+        if cross_attn_type == 'spot':
+            cross_attn = dict(type='SPOTCrossAttention', embed_dims=embed_dims,
+                              num_heads=num_heads, topk_ratio=topk_ratio, min_k=min_k,
+                              softmax_scale=softmax_scale, chunk_size=chunk_size, dropout=dropout)
+        else:
+            cross_attn = dict(type='MaskedCrossAttention', embed_dims=embed_dims,
+                              num_heads=num_heads, num_pos_feats=num_pos_feats, dropout=dropout)
+        self.layers = nn.ModuleList(
+            MODELS.build(dict(type='SPOTDecoderLayer', cross_attn=cross_attn,
+                              embed_dims=embed_dims, num_heads=num_heads, ffn_dims=ffn_dims,
+                              dropout=dropout)) for _ in range(num_layers))
+        self.query_feat = nn.Embedding(num_queries, embed_dims)
+        self.query_embed = nn.Embedding(num_queries, embed_dims)
+        self.level_embed = nn.Embedding(num_levels, embed_dims)
+        self.decoder_norm = nn.LayerNorm(embed_dims)
+        self.cls_embed = nn.Linear(embed_dims, num_classes + 1)
+        self.mask_embed = MLP(embed_dims, embed_dims, embed_dims, 3)
+        self.dn_generator = None if dn_cfg is None else MODELS.build(
+            dict(dn_cfg, num_classes=num_classes, embed_dims=embed_dims))
+        self.criterion = MODELS.build(dict(criterion, num_classes=num_classes,
+                                           upsample_factor=upsample_factor))
+
+    @staticmethod
+    def _check_args(cross_attn_type, query_guidance, dn_loss_layers, train_cfg, test_cfg):
+        if cross_attn_type not in CROSS_ATTN_TYPES:
+            raise ValueError(f'spot_head.py: cross_attn_type must be one of {CROSS_ATTN_TYPES}, '
+                             f'got {cross_attn_type!r}')
+        allowed = {'spot': ('predicted', 'none'), 'masked': ('predicted',), 'dense': ('none',)}
+        if query_guidance is not None and query_guidance not in allowed[cross_attn_type]:
+            raise ValueError(f'spot_head.py: query_guidance={query_guidance!r} is not valid for '
+                             f'cross_attn_type={cross_attn_type!r}; use one of '
+                             f'{allowed[cross_attn_type]}')
+        if dn_loss_layers not in ('all', 'first'):
+            raise ValueError(f"spot_head.py: dn_loss_layers must be 'all' or 'first', got "
+                             f'{dn_loss_layers!r}')
+        if train_cfg:
+            raise ValueError(f'spot_head.py: train_cfg takes no keys, got {dict(train_cfg)}')
+        unknown = set(test_cfg or {}) - {'return_layer_masks', 'predict_chunk_size'}
+        if unknown:
+            raise ValueError(f'spot_head.py: unknown test_cfg keys {sorted(unknown)}')
+
+    # ----------------------------------------------------------------------- decoding
+    def _prepare(self, levels: Sequence[SparseVoxels],
+                 mask_features: SparseVoxels) -> Tuple[List[LevelMemory], MaskFeatureGrid]:
+        if len(levels) != self.num_levels:
+            raise ValueError(f'spot_head.py: expected {self.num_levels} levels (coarse to fine), '
+                             f'got {len(levels)}')
+        for voxels in list(levels) + [mask_features]:
+            if voxels.num_channels != self.query_feat.embedding_dim:
+                raise ValueError(f'spot_head.py: input features have {voxels.num_channels} '
+                                 f'channels, embed_dims is {self.query_feat.embedding_dim}')
+        memories = [LevelMemory.from_voxels(voxels, self.level_embed.weight[i],
+                                            self.num_pos_feats)
+                    for i, voxels in enumerate(levels)]
+        return memories, MaskFeatureGrid.from_voxels(mask_features)
+
+    def _predict_set(self, query: torch.Tensor, grid: MaskFeatureGrid,
+                     with_masks: bool) -> Tuple[torch.Tensor, Optional[List[torch.Tensor]]]:
+        """Class logits (B, L, K + 1) and per-sample mask logits (L, V_b) (or None)."""
+        query = self.decoder_norm(query)
+        cls_scores = self.cls_embed(query)
+        if not with_masks:
+            return cls_scores, None
+        embed = self.mask_embed(query)  # (B, L, C)
+        masks = [torch.einsum('qc,vc->qv', embed[b], grid.feats[grid.rows(b)])
+                 for b in range(query.shape[0])]
+        return cls_scores, masks
+
+    def _pooled_predictions(self, masks: List[torch.Tensor], grid: MaskFeatureGrid,
+                            memory: LevelMemory) -> torch.Tensor:
+        """(B, L, G) bool: previous predicted masks max-pooled to the level."""
+        cells = level_cell_index(grid.coords, grid.spatial_shape, memory.spatial_shape)
+        return torch.stack([
+            pool_masks_to_level(mask.detach() >= 0, cells[grid.rows(b)], memory.num_cells)
+            for b, mask in enumerate(masks)])
+
+    def _key_mask(self, layer_index: int, masks: Optional[List[torch.Tensor]],
+                  grid: MaskFeatureGrid, memory: LevelMemory,
+                  dn_guide: Optional[torch.Tensor]) -> Optional[torch.Tensor]:
+        """(B, L, G) bool cross-attention mask of one layer, or None (all allowed)."""
+        predicted = (self._pooled_predictions(masks, grid, memory)
+                     if self.query_guidance == 'predicted' else None)
+        if dn_guide is None or not self.dn_generator.guides_layer(layer_index):
+            return predicted
+        num_dn = dn_guide.shape[1]
+        if predicted is None:
+            batch, num_all = dn_guide.shape[0], num_dn + self.num_queries
+            predicted = dn_guide.new_ones(batch, num_all, memory.num_cells)
+        return torch.cat((dn_guide, predicted[:, num_dn:]), dim=1)
+
+    def _dn_inputs(self, batch_data_samples, memories: List[LevelMemory]):
+        """DN queries, self-attention mask, meta and per-level guidance (training only)."""
+        if batch_data_samples is None:
+            raise ValueError('spot_head.py: DN training needs batch_data_samples with gt_occ')
+        gts = [sample.gt_occ.to(memories[0].feats.device) for sample in batch_data_samples]
+        labels = [gt_object_labels(gt, self.num_classes) for gt in gts]
+        queries, attn_mask, meta = self.dn_generator(labels, self.num_queries, self.num_heads)
+        guides = [self.dn_generator.guidance_masks(
+            [class_presence_per_cell(gt, lab, memory.spatial_shape)
+             for gt, lab in zip(gts, labels)], meta) for memory in memories]
+        return queries, attn_mask, meta, guides
+
+    def _needed_sets(self) -> List[bool]:
+        """Which of the S prediction sets need mask logits in this mode."""
+        num_sets = len(self.layers) + 1
+        every = (self.training or self.query_guidance == 'predicted'
+                 or self.test_cfg['return_layer_masks'])
+        return [every or i == num_sets - 1 for i in range(num_sets)]
+
+    def _decode(self, memories: List[LevelMemory], grid: MaskFeatureGrid,
+                batch_data_samples) -> Predictions:
+        batch = grid.batch_size
+        query = self.query_feat.weight[None].expand(batch, -1, -1)  # (B, Q, C)
+        query_pos = self.query_embed.weight[None].expand(batch, -1, -1)
+        self_attn_mask, meta, guides = None, None, [None] * self.num_levels
+        if self.training and self.dn_generator is not None:
+            dn_query, self_attn_mask, meta, guides = self._dn_inputs(batch_data_samples, memories)
+            query = torch.cat((dn_query, query), dim=1)  # (B, L, C)
+            query_pos = torch.cat((torch.zeros_like(dn_query), query_pos), dim=1)
+        needed = self._needed_sets()
+        keep_all = self.training or self.test_cfg['return_layer_masks']
+        cls_scores, masks = self._predict_set(query, grid, needed[0])
+        all_cls, all_masks = [cls_scores], [masks]
+        for i, layer in enumerate(self.layers):
+            level = i % self.num_levels
+            key_mask = self._key_mask(i, masks, grid, memories[level], guides[level])
+            query = layer(query, query_pos, memories[level], key_mask, self_attn_mask)
+            if not keep_all:  # inference: a set's masks are only needed by the next layer
+                all_masks[-1] = None
+            cls_scores, masks = self._predict_set(query, grid, needed[i + 1])
+            all_cls.append(cls_scores)
+            all_masks.append(masks)
+        return all_cls, all_masks, meta
+
+    def forward(self, levels: Sequence[SparseVoxels], mask_features: SparseVoxels,
+                batch_data_samples=None) -> Predictions:
+        """Decode.
+
+        Args:
+            levels (Sequence[SparseVoxels]): ``num_levels`` levels, coarse to fine, C channels.
+            mask_features (SparseVoxels): the mask-feature grid, C channels.
+            batch_data_samples (list, optional): needed in training with DN (``gt_occ``).
+
+        Returns:
+            tuple: S class logits (B, L, K + 1); S lists of B mask logits (L, V_b) (at
+            inference None except the last set, unless ``test_cfg.return_layer_masks``);
+            :class:`DNMeta` or None. DN queries come first.
+        """
+        memories, grid = self._prepare(levels, mask_features)
+        return self._decode(memories, grid, batch_data_samples)
+
+    # ----------------------------------------------------------------------- train / test
+    def loss(self, levels: Sequence[SparseVoxels], mask_features: SparseVoxels,
+             batch_data_samples) -> Dict[str, torch.Tensor]:
+        """Forward + :meth:`loss_by_feat`."""
+        memories, grid = self._prepare(levels, mask_features)
+        all_cls, all_masks, meta = self._decode(memories, grid, batch_data_samples)
+        return self.loss_by_feat(all_cls, all_masks, meta, grid, batch_data_samples)
+
+    def loss_by_feat(self, all_cls: List[torch.Tensor], all_masks: List[List[torch.Tensor]],
+                     meta: Optional[DNMeta], grid: MaskFeatureGrid,
+                     batch_data_samples) -> Dict[str, torch.Tensor]:
+        """Matching (and DN) losses of every prediction set, equally weighted.
+
+        Keys: ``loss_cls`` / ``loss_mask`` / ``loss_dice`` for the last set, ``d{i}.`` prefixed
+        for set i (d0 = before the first layer), ``dn_`` prefixed for DN.
+        """
+        targets = [self.criterion.build_targets(sample.gt_occ.to(grid.feats.device),
+                                                grid.coords[grid.rows(b)], grid.spatial_shape)
+                   for b, sample in enumerate(batch_data_samples)]
+        num_dn = 0 if meta is None else meta.num_queries
+        losses = {}
+        for i, (cls_scores, masks) in enumerate(zip(all_cls, all_masks)):
+            prefix = '' if i == len(all_cls) - 1 else f'd{i}.'
+            matched = self.criterion(cls_scores[:, num_dn:], [m[num_dn:] for m in masks],
+                                     targets)
+            losses.update({prefix + k: v for k, v in matched.items()})
+            if meta is not None and (self.dn_loss_layers == 'all' or i == 0):
+                losses.update({prefix + 'dn_' + k: v for k, v in self._dn_losses(
+                    cls_scores, masks, meta, targets).items()})
+        return losses
+
+    def _dn_losses(self, cls_scores, masks, meta: DNMeta, targets) -> Dict[str, torch.Tensor]:
+        num_dn = meta.num_queries
+        if num_dn == 0:  # no GT object in the batch: keep the DN embedding in the graph
+            zero = cls_scores.sum() * 0.0 + self.dn_generator.label_embedding.weight.sum() * 0.0
+            return dict(loss_cls=zero, loss_mask=zero, loss_dice=zero)
+        return self.criterion(cls_scores[:, :num_dn], [m[:num_dn] for m in masks], targets,
+                              meta.assignments(), meta.valid)
+
+    def predict(self, levels: Sequence[SparseVoxels], mask_features: SparseVoxels,
+                batch_data_samples) -> List[torch.Tensor]:
+        """Semantic occupancy at GT resolution from the last prediction set.
+
+        With ``test_cfg.return_layer_masks`` also sets ``data_sample.layer_masks``: (S, Q, V_b)
+        bool masks (sigmoid >= 0.5) of the matching queries on the mask-feature voxels.
+
+        Returns:
+            list[torch.Tensor]: B uint8 (fX, fY, fZ) label grids.
+        """
+        memories, grid = self._prepare(levels, mask_features)
+        all_cls, all_masks, _ = self._decode(memories, grid, batch_data_samples)
+        results = []
+        for b in range(grid.batch_size):
+            results.append(semantic_from_sparse_masks(
+                all_cls[-1][b], all_masks[-1][b], grid.coords[grid.rows(b)], grid.spatial_shape,
+                self.upsample_factor, self.test_cfg['predict_chunk_size']))
+            if self.test_cfg['return_layer_masks']:
+                batch_data_samples[b].layer_masks = torch.stack(
+                    [masks[b] >= 0 for masks in all_masks])
+        return results

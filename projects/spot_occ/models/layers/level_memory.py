@@ -1,0 +1,130 @@
+"""Keys of one decoder level: the active voxels of one pyramid level, sorted by sample.
+
+Glossary: B batch, V active voxels of the level (whole batch), C channels,
+G = X * Y * Z cells of the level's dense grid.
+"""
+from dataclasses import dataclass
+from typing import List, Tuple
+
+import torch
+
+from ..utils.sparse_voxels import SparseVoxels
+from .position_encoding import sine_position_encoding_3d
+
+
+def sort_by_batch(voxels: SparseVoxels) -> Tuple[torch.Tensor, torch.Tensor, List[int]]:
+    """Active voxels sorted by sample (stable).
+
+    Args:
+        voxels (SparseVoxels): one level, any row order.
+
+    Returns:
+        tuple: coords (V, 3) long ``[x, y, z]``, feats (V, C), offsets (B + 1 ints) so that
+        sample ``b`` owns rows ``offsets[b]:offsets[b + 1]``.
+    """
+    batch = voxels.coords[:, 0].long()
+    if batch.numel() and (batch.min() < 0 or batch.max() >= voxels.batch_size):
+        raise ValueError(f'level_memory.py: batch indices must lie in [0, {voxels.batch_size}), '
+                         f'got [{int(batch.min())}, {int(batch.max())}]')
+    counts = torch.bincount(batch, minlength=voxels.batch_size).tolist()
+    offsets = [0]
+    for count in counts:
+        offsets.append(offsets[-1] + count)
+    if bool((batch[1:] >= batch[:-1]).all()):  # already sorted: no copy of the features
+        return voxels.coords[:, 1:].long(), voxels.feats, offsets
+    order = torch.argsort(batch, stable=True)
+    return voxels.coords[order, 1:].long(), voxels.feats[order], offsets
+
+
+def flat_cell_index(coords: torch.Tensor, spatial_shape: Tuple[int, int, int]) -> torch.Tensor:
+    """(V,) long C-order cell index ``(x * Y + y) * Z + z`` of (V, 3) voxel indices."""
+    _, size_y, size_z = spatial_shape
+    return (coords[:, 0] * size_y + coords[:, 1]) * size_z + coords[:, 2]
+
+
+@dataclass
+class LevelMemory:
+    """Decoder keys/values of one level.
+
+    Args:
+        feats (torch.Tensor): (V, C) voxel features plus the level embedding, sorted by sample.
+        pos (torch.Tensor): (V, C) sine position encoding of the voxels.
+        coords (torch.Tensor): (V, 3) long voxel indices.
+        offsets (list[int]): B + 1 row offsets per sample.
+        spatial_shape (tuple[int, int, int]): the level grid ``(X, Y, Z)``.
+        level_embed (torch.Tensor): (C,) the level embedding (dense baselines add it to every
+            cell, empty ones included).
+    """
+
+    feats: torch.Tensor
+    pos: torch.Tensor
+    coords: torch.Tensor
+    offsets: List[int]
+    spatial_shape: Tuple[int, int, int]
+    level_embed: torch.Tensor
+
+    @classmethod
+    def from_voxels(cls, voxels: SparseVoxels, level_embed: torch.Tensor,
+                    num_pos_feats: int) -> 'LevelMemory':
+        """Sort ``voxels`` by sample, add the level embedding and the position encoding."""
+        coords, feats, offsets = sort_by_batch(voxels)
+        pos = sine_position_encoding_3d(coords, voxels.spatial_shape, num_pos_feats)
+        if pos.shape[1] != feats.shape[1]:
+            raise ValueError(f'level_memory.py: 3 * num_pos_feats = {pos.shape[1]} must equal '
+                             f'the feature channels {feats.shape[1]}')
+        return cls(feats + level_embed, pos.to(feats.dtype), coords, offsets,
+                   voxels.spatial_shape, level_embed)
+
+    @property
+    def batch_size(self) -> int:
+        return len(self.offsets) - 1
+
+    @property
+    def num_cells(self) -> int:
+        size_x, size_y, size_z = self.spatial_shape
+        return size_x * size_y * size_z
+
+    def rows(self, batch_idx: int) -> slice:
+        """Rows of sample ``batch_idx``."""
+        return slice(self.offsets[batch_idx], self.offsets[batch_idx + 1])
+
+    def cell_index(self) -> torch.Tensor:
+        """(V,) flat cell index of every active voxel within its sample's grid."""
+        return flat_cell_index(self.coords, self.spatial_shape)
+
+    def batch_index(self) -> torch.Tensor:
+        """(V,) long sample index of every row."""
+        counts = torch.tensor([self.offsets[b + 1] - self.offsets[b]
+                               for b in range(self.batch_size)], device=self.feats.device)
+        return torch.repeat_interleave(torch.arange(self.batch_size, device=counts.device),
+                                       counts)
+
+
+@dataclass
+class MaskFeatureGrid:
+    """The finest (mask-feature) grid, sorted by sample.
+
+    Args:
+        coords (torch.Tensor): (V, 3) long voxel indices.
+        feats (torch.Tensor): (V, C).
+        offsets (list[int]): B + 1 row offsets per sample.
+        spatial_shape (tuple[int, int, int]): ``(X, Y, Z)``.
+    """
+
+    coords: torch.Tensor
+    feats: torch.Tensor
+    offsets: List[int]
+    spatial_shape: Tuple[int, int, int]
+
+    @classmethod
+    def from_voxels(cls, voxels: SparseVoxels) -> 'MaskFeatureGrid':
+        coords, feats, offsets = sort_by_batch(voxels)
+        return cls(coords, feats, offsets, voxels.spatial_shape)
+
+    @property
+    def batch_size(self) -> int:
+        return len(self.offsets) - 1
+
+    def rows(self, batch_idx: int) -> slice:
+        """Rows of sample ``batch_idx``."""
+        return slice(self.offsets[batch_idx], self.offsets[batch_idx + 1])

@@ -1,0 +1,90 @@
+"""Binary masks moved between grids: max-pooling onto a decoder level; layer-wise mean IoU.
+
+Glossary: R mask rows (queries or GT objects), V active voxels of the source grid,
+G = X * Y * Z cells of the target level, L prediction layers, Q queries.
+A source cell ``i`` lies in level cell ``i // f`` per axis, with the integer factor
+``f = X_src / X_level`` taken from x and checked on every axis (``ceil(size_src / f) ==
+size_level``): the stride-2 sparse-conv hierarchy, e.g. z 10 -> 5 -> 3 -> 2 (f = 2, 4, 8).
+"""
+from typing import Sequence
+
+import torch
+
+from .level_memory import flat_cell_index
+
+
+def pooling_factor(src_shape: Sequence[int], level_shape: Sequence[int]) -> int:
+    """Integer factor from ``src_shape`` down to ``level_shape`` (see module docstring)."""
+    factor = int(src_shape[0]) // int(level_shape[0])
+    ok = factor >= 1 and all(-(-int(s) // factor) == int(t) for s, t in zip(src_shape, level_shape))
+    if not ok:
+        raise ValueError(f'mask_pooling.py: grid {tuple(src_shape)} does not pool to '
+                         f'{tuple(level_shape)} by one integer factor per axis')
+    return factor
+
+
+def level_cell_index(coords: torch.Tensor, src_shape: Sequence[int],
+                     level_shape: Sequence[int]) -> torch.Tensor:
+    """(V,) flat level-cell index of (V, 3) long source voxel indices."""
+    factor = pooling_factor(src_shape, level_shape)
+    return flat_cell_index(torch.div(coords, factor, rounding_mode='floor'), tuple(level_shape))
+
+
+def pool_masks_to_level(masks: torch.Tensor, cell_index: torch.Tensor,
+                        num_cells: int) -> torch.Tensor:
+    """Max-pool binary masks on active voxels onto level cells.
+
+    Args:
+        masks (torch.Tensor): (R, V) bool.
+        cell_index (torch.Tensor): (V,) long level cell of each voxel.
+        num_cells (int): G.
+
+    Returns:
+        torch.Tensor: (R, G) bool, ``True`` where some voxel of the cell is ``True``.
+    """
+    pooled = masks.new_zeros(masks.shape[0], num_cells, dtype=torch.uint8)
+    index = cell_index[None].expand(masks.shape[0], -1)
+    return pooled.scatter_reduce_(1, index, masks.to(torch.uint8), 'amax').bool()
+
+
+def class_presence_per_cell(gt_occ: torch.Tensor, labels: torch.Tensor,
+                            level_shape: Sequence[int]) -> torch.Tensor:
+    """GT class masks max-pooled onto a level grid (255 ignored).
+
+    Args:
+        gt_occ (torch.Tensor): (X, Y, Z) uint8 labels at GT resolution.
+        labels (torch.Tensor): (R,) long classes to report.
+        level_shape (Sequence[int]): level grid.
+
+    Returns:
+        torch.Tensor: (R, G) bool, ``True`` where a voxel of class ``labels[r]`` falls.
+    """
+    factor = pooling_factor(gt_occ.shape, level_shape)
+    size_y, size_z = int(level_shape[1]), int(level_shape[2])
+    axes = [torch.arange(s, device=gt_occ.device) // factor for s in gt_occ.shape]
+    cell = (axes[0][:, None, None] * size_y + axes[1][None, :, None]) * size_z \
+        + axes[2][None, None, :]  # (X, Y, Z)
+    valid = gt_occ != 255
+    num_cells = int(level_shape[0]) * size_y * size_z
+    key = cell[valid] * 256 + gt_occ[valid].long()
+    present = torch.zeros(num_cells * 256, dtype=torch.bool, device=gt_occ.device)
+    present[key] = True
+    return present.view(num_cells, 256)[:, labels].t()
+
+
+def layerwise_mean_iou(layer_masks: torch.Tensor) -> torch.Tensor:
+    """LM-IoU (paper eq. 7) between the masks each query predicts at consecutive layers.
+
+    A query whose masks are empty at both layers counts as IoU 1 (identical masks).
+
+    Args:
+        layer_masks (torch.Tensor): (L, Q, V) bool.
+
+    Returns:
+        torch.Tensor: (L - 1,) float, entry ``l - 1`` compares layers ``l - 1`` and ``l``.
+    """
+    prev, curr = layer_masks[:-1], layer_masks[1:]
+    inter = (prev & curr).sum(-1).float()  # (L - 1, Q)
+    union = (prev | curr).sum(-1).float()
+    iou = torch.where(union > 0, inter / union.clamp_min(1), torch.ones_like(union))
+    return iou.mean(-1)

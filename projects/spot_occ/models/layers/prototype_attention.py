@@ -1,0 +1,163 @@
+"""Sparse prototype selection and aggregation (paper sec. III-A, eqs. 1-3) as pure functions.
+
+Glossary: H heads, Q queries, N keys (the active voxels of one level of one sample),
+K selected prototypes per query and head (``k = ceil(ratio * N)`` clamped to
+``[min(min_k, N), N]``), D head channels, C = H * D embed channels.
+
+Selection runs under ``no_grad`` over key chunks with a running top-k, so peak memory is
+O(H * Q * (K + chunk)) instead of O(H * Q * N); with autograd the cosine scores of the selected
+keys are then re-computed, so gradients reach queries, keys and values through the selected
+prototypes only. Without autograd the selection's scores are used as they are and the values
+are gathered ``chunk // K`` queries at a time.
+
+Key masks (``True`` = the query may select this key) restrict the selection. A row with no
+allowed key is unblocked entirely (as Mask2Former does with fully masked attention rows). When
+a row allows fewer than K keys, the surplus selected slots are marked invalid and take no part
+in the softmax.
+"""
+import math
+from typing import Optional, Tuple
+
+import torch
+
+
+def num_prototypes(num_keys: int, ratio: float, min_k: int = 1) -> int:
+    """``k = ceil(ratio * num_keys)`` clamped to ``[min(min_k, num_keys), num_keys]``."""
+    if not 0.0 < ratio <= 1.0:
+        raise ValueError(f'prototype_attention.py: ratio must be in (0, 1], got {ratio}')
+    k = math.ceil(ratio * num_keys)
+    return max(min(max(k, min_k), num_keys), 0)
+
+
+def unblock_empty_rows(key_mask: torch.Tensor) -> torch.Tensor:
+    """(Q, N) bool allowed-mask with every all-``False`` row set to all ``True``."""
+    return key_mask | ~key_mask.any(dim=-1, keepdim=True)
+
+
+@torch.no_grad()
+def select_prototypes(query: torch.Tensor,
+                      key: torch.Tensor,
+                      k: int,
+                      key_mask: Optional[torch.Tensor] = None,
+                      chunk_size: Optional[int] = None) -> Tuple[torch.Tensor, torch.Tensor]:
+    """Indices of the ``k`` highest-scoring keys per query and head (running top-k).
+
+    Args:
+        query (torch.Tensor): (H, Q, D) unit-norm projected queries.
+        key (torch.Tensor): (H, N, D) unit-norm projected keys.
+        k (int): keys to keep, ``1 <= k <= N``.
+        key_mask (torch.Tensor, optional): (Q, N) bool, ``True`` = selectable; rows must not
+            be all ``False`` (see :func:`unblock_empty_rows`). Defaults to None (all allowed).
+        chunk_size (int, optional): keys scored at once. Defaults to None (all at once).
+
+    Returns:
+        tuple[torch.Tensor, torch.Tensor]: indices (H, Q, k) long into N (in no particular
+        order) and their cosine scores (H, Q, k), ``-inf`` for slots that only a blocked key
+        could fill.
+    """
+    num_heads, num_queries, _ = query.shape
+    num_keys = key.shape[1]
+    if not 1 <= k <= num_keys:
+        raise ValueError(f'prototype_attention.py: need 1 <= k <= N, got k={k}, N={num_keys}')
+    chunk = num_keys if chunk_size is None else int(chunk_size)
+    best_scores = query.new_empty(num_heads, num_queries, 0)
+    best_index = torch.empty(num_heads, num_queries, 0, dtype=torch.long, device=query.device)
+    for start in range(0, num_keys, chunk):
+        stop = min(start + chunk, num_keys)
+        scores = torch.einsum('hqd,hnd->hqn', query, key[:, start:stop])  # (H, Q, n)
+        if key_mask is not None:
+            scores = scores.masked_fill(~key_mask[None, :, start:stop], float('-inf'))
+        kept = best_scores.shape[-1]
+        scores = torch.cat((best_scores, scores), dim=-1)  # (H, Q, K + n)
+        best_scores, pos = scores.topk(min(k, scores.shape[-1]), dim=-1, sorted=False)
+        # positions < kept point into the running selection, the others into this chunk
+        previous = best_index.gather(-1, pos.clamp(max=kept - 1)) if kept else pos
+        best_index = torch.where(pos < kept, previous, pos - kept + start)  # (H, Q, K)
+    return best_index, best_scores
+
+
+def gather_heads(tensor: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """``out[h, q, j] = tensor[h, index[h, q, j]]``: (H, N, D), (H, Q, K) -> (H, Q, K, D)."""
+    num_heads, num_keys, dims = tensor.shape
+    offsets = torch.arange(num_heads, device=index.device)[:, None, None] * num_keys
+    flat = tensor.reshape(num_heads * num_keys, dims).index_select(0, (index + offsets).flatten())
+    return flat.view(*index.shape, dims)
+
+
+def aggregate_prototypes(alpha: torch.Tensor, value: torch.Tensor, index: torch.Tensor,
+                         query_chunk: Optional[int] = None) -> torch.Tensor:
+    """``v_agg[h, q] = sum_j alpha[h, q, j] * value[h, index[h, q, j]]``, (H, Q, D).
+
+    ``query_chunk`` queries are gathered at once (None = all), bounding the (H, q, K, D)
+    gather; use it only without autograd (the gathers would be kept for backward anyway).
+    """
+    step = alpha.shape[1] if query_chunk is None else max(1, int(query_chunk))
+    parts = [torch.einsum('hqk,hqkd->hqd', alpha[:, start:start + step],
+                          gather_heads(value, index[:, start:start + step]))
+             for start in range(0, alpha.shape[1], step)]
+    return parts[0] if len(parts) == 1 else torch.cat(parts, dim=1)
+
+
+def prototype_attention(query: torch.Tensor,
+                        key: torch.Tensor,
+                        value: torch.Tensor,
+                        ratio: float,
+                        min_k: int = 1,
+                        temperature: Optional[float] = None,
+                        key_mask: Optional[torch.Tensor] = None,
+                        chunk_size: Optional[int] = None) -> Tuple[torch.Tensor, torch.Tensor]:
+    """Top-rho cosine selection per query and head, softmax over the selection, aggregation.
+
+    ``alpha = softmax(cos(q, k_I) / temperature)``, ``v_agg = sum_j alpha_j v_j`` (eqs. 1-3).
+
+    Args:
+        query (torch.Tensor): (H, Q, D) projected queries (not normalised).
+        key (torch.Tensor): (H, N, D) projected keys (not normalised).
+        value (torch.Tensor): (H, N, D) projected values.
+        ratio (float): rho, fraction of the N keys kept.
+        min_k (int): floor of k (clamped to N). Defaults to 1.
+        temperature (float, optional): softmax temperature. Defaults to None: ``sqrt(H * D)``
+            (the paper's sqrt(C)).
+        key_mask (torch.Tensor, optional): (Q, N) bool, ``True`` = selectable. All-``False``
+            rows are unblocked. Defaults to None.
+        chunk_size (int, optional): keys scored at once during selection. Defaults to None.
+
+    Returns:
+        tuple[torch.Tensor, torch.Tensor]: v_agg (H, Q, D) and the selected indices
+        (H, Q, K) long (invalid slots of masked rows included; they got zero weight).
+    """
+    if query.dim() != 3 or key.dim() != 3 or key.shape != value.shape:
+        raise ValueError('prototype_attention.py: expected query (H, Q, D), key and value '
+                         f'(H, N, D); got {tuple(query.shape)}, {tuple(key.shape)}, '
+                         f'{tuple(value.shape)}')
+    num_heads, _, dims = query.shape
+    if temperature is None:
+        temperature = math.sqrt(num_heads * dims)
+    if key_mask is not None:
+        key_mask = unblock_empty_rows(key_mask)
+    k = num_prototypes(key.shape[1], ratio, min_k)
+    query_unit = torch.nn.functional.normalize(query, dim=-1)
+    key_unit = torch.nn.functional.normalize(key, dim=-1).contiguous()
+    value = value.contiguous()  # gathered repeatedly: one copy here, views afterwards
+    index, scores = select_prototypes(query_unit, key_unit, k, key_mask, chunk_size)
+    valid = torch.isfinite(scores)
+    with_grad = torch.is_grad_enabled() and (query.requires_grad or key.requires_grad
+                                             or value.requires_grad)
+    if with_grad:  # re-score the selected keys with autograd
+        scores = torch.einsum('hqd,hqkd->hqk', query_unit, gather_heads(key_unit, index))
+        scores = scores.masked_fill(~valid, float('-inf'))
+    alpha = (scores / temperature).softmax(dim=-1)  # (H, Q, K)
+    query_chunk = None if with_grad or chunk_size is None else chunk_size // k
+    return aggregate_prototypes(alpha, value, index, query_chunk), index  # (H, Q, D)
+
+
+def dense_cosine_attention(query: torch.Tensor,
+                           key: torch.Tensor,
+                           value: torch.Tensor,
+                           temperature: Optional[float] = None) -> torch.Tensor:
+    """Reference: softmax over ALL keys of ``cos(q, k) / temperature``; (H, Q, D) out."""
+    num_heads, _, dims = query.shape
+    temperature = math.sqrt(num_heads * dims) if temperature is None else temperature
+    scores = torch.einsum('hqd,hnd->hqn', torch.nn.functional.normalize(query, dim=-1),
+                          torch.nn.functional.normalize(key, dim=-1))
+    return torch.einsum('hqn,hnd->hqd', (scores / temperature).softmax(-1), value)

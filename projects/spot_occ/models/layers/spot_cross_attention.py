@@ -1,0 +1,132 @@
+"""SPOT cross-attention: top-rho prototype selection + gated query refinement (paper III-A).
+
+Glossary: B batch, Q queries, N active voxels of one sample at this level, G cells of the
+level's dense grid, H heads, D = C / H head channels, C embed channels.
+"""
+import math
+from typing import Optional
+
+import torch
+from einops import rearrange
+from torch import nn
+
+from mmdet3d.registry import MODELS
+from .level_memory import LevelMemory
+from .prototype_attention import prototype_attention
+
+SOFTMAX_SCALES = ('embed_dims', 'head_dims')
+
+
+@MODELS.register_module()
+class SPOTCrossAttention(nn.Module):
+    """Queries attend to the top ``ceil(rho * N)`` most cosine-similar active voxels per head.
+
+    ``v_agg`` from :func:`prototype_attention` (values projected and split into heads), then
+    ``i = FFN1(Proj_Q(q) * v_agg)``, ``o = FFN2(a * LayerNorm(i) + v_agg)`` with a learnable
+    scalar ``a``, ``q' = q + Dropout(o)``. ``Proj_Q`` acts on ``q + query_pos`` both for the
+    scores and for the gate. FFN1 / FFN2 are Linear-ReLU-Linear blocks of width C.
+
+    Args:
+        embed_dims (int): C. Defaults to 192.
+        num_heads (int): H. Defaults to 6.
+        topk_ratio (float): rho. Defaults to 0.08.
+        min_k (int): floor of k per query and head (released code: 10). Defaults to 10.
+        softmax_scale (str): ``'embed_dims'`` divides scores by sqrt(C) (paper) or
+            ``'head_dims'`` by sqrt(D) (released code). Defaults to ``'embed_dims'``.
+        chunk_size (int, optional): keys scored at once during selection. Defaults to 8192.
+        dropout (float): dropout on ``o``. Defaults to 0.0.
+    """
+
+    def __init__(self,
+                 *,
+                 embed_dims: int = 192,
+                 num_heads: int = 6,
+                 topk_ratio: float = 0.08,
+                 min_k: int = 10,
+                 softmax_scale: str = 'embed_dims',
+                 chunk_size: Optional[int] = 8192,
+                 dropout: float = 0.0) -> None:
+        super().__init__()
+        if embed_dims % num_heads:
+            raise ValueError(f'spot_cross_attention.py: embed_dims {embed_dims} is not '
+                             f'divisible by num_heads {num_heads}')
+        if softmax_scale not in SOFTMAX_SCALES:
+            raise ValueError(f'spot_cross_attention.py: softmax_scale must be one of '
+                             f'{SOFTMAX_SCALES}, got {softmax_scale!r}')
+        self.num_heads = num_heads
+        self.topk_ratio = topk_ratio
+        self.min_k = min_k
+        self.chunk_size = chunk_size
+        scale_dims = embed_dims if softmax_scale == 'embed_dims' else embed_dims // num_heads
+        self.temperature = math.sqrt(scale_dims)
+        self.q_proj = nn.Linear(embed_dims, embed_dims)
+        self.k_proj = nn.Linear(embed_dims, embed_dims)
+        self.v_proj = nn.Linear(embed_dims, embed_dims)
+        self.ffn1 = self._ffn(embed_dims)
+        self.ffn2 = self._ffn(embed_dims)
+        self.norm = nn.LayerNorm(embed_dims)
+        self.gate_scale = nn.Parameter(torch.ones(()))
+        self.dropout = nn.Dropout(dropout)
+
+    @staticmethod
+    def _ffn(embed_dims: int) -> nn.Sequential:
+        return nn.Sequential(nn.Linear(embed_dims, embed_dims), nn.ReLU(inplace=True),
+                             nn.Linear(embed_dims, embed_dims))
+
+    def gated_update(self, query: torch.Tensor, query_proj: torch.Tensor,
+                     v_agg: torch.Tensor) -> torch.Tensor:
+        """``q + Dropout(FFN2(a * LN(FFN1(Proj_Q(q) * v_agg)) + v_agg))``; all (Q, C)."""
+        interaction = self.ffn1(query_proj * v_agg)
+        out = self.ffn2(self.gate_scale * self.norm(interaction) + v_agg)
+        return query + self.dropout(out)
+
+    def attend_single(self, query: torch.Tensor, query_pos: torch.Tensor, key: torch.Tensor,
+                      value: torch.Tensor,
+                      key_mask: Optional[torch.Tensor] = None) -> torch.Tensor:
+        """One sample.
+
+        Args:
+            query (torch.Tensor): (Q, C).
+            query_pos (torch.Tensor): (Q, C).
+            key (torch.Tensor): (N, C) voxel features + position encoding.
+            value (torch.Tensor): (N, C) voxel features.
+            key_mask (torch.Tensor, optional): (Q, N) bool, ``True`` = selectable.
+
+        Returns:
+            torch.Tensor: (Q, C) refined queries.
+        """
+        query_proj = self.q_proj(query + query_pos)  # (Q, C)
+        if key.shape[0] == 0:  # no active voxel: the aggregate over an empty set is zero
+            return self.gated_update(query, query_proj, torch.zeros_like(query_proj))
+        split = 'n (h d) -> h n d'
+        v_agg, _ = prototype_attention(
+            rearrange(query_proj, split, h=self.num_heads),
+            rearrange(self.k_proj(key), split, h=self.num_heads),
+            rearrange(self.v_proj(value), split, h=self.num_heads),
+            ratio=self.topk_ratio, min_k=self.min_k, temperature=self.temperature,
+            key_mask=key_mask, chunk_size=self.chunk_size)  # (H, Q, D)
+        return self.gated_update(query, query_proj, rearrange(v_agg, 'h q d -> q (h d)'))
+
+    def forward(self, query: torch.Tensor, query_pos: torch.Tensor, memory: LevelMemory,
+                key_mask: Optional[torch.Tensor] = None) -> torch.Tensor:
+        """Batch loop (samples have different numbers of active voxels).
+
+        Args:
+            query (torch.Tensor): (B, Q, C).
+            query_pos (torch.Tensor): (B, Q, C).
+            memory (LevelMemory): the level's active voxels.
+            key_mask (torch.Tensor, optional): (B, Q, G) bool over the level's dense cells,
+                ``True`` = selectable. Defaults to None.
+
+        Returns:
+            torch.Tensor: (B, Q, C).
+        """
+        cell_index = memory.cell_index() if key_mask is not None else None
+        outputs = []
+        for b in range(query.shape[0]):
+            rows = memory.rows(b)
+            mask_b = None if key_mask is None else key_mask[b][:, cell_index[rows]]  # (Q, N)
+            feats = memory.feats[rows]
+            outputs.append(self.attend_single(query[b], query_pos[b], feats + memory.pos[rows],
+                                              feats, mask_b))
+        return torch.stack(outputs)

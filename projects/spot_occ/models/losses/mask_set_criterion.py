@@ -1,0 +1,225 @@
+"""Set criterion of one prediction set: Hungarian (or fixed) matching, class CE, mask BCE + Dice.
+
+Glossary: B batch, Q queries, K classes (empty included; logits K + 1, "no object" = K),
+V_b active mask-grid voxels of sample b, G_b GT objects (one per class present), M matched
+pairs, P points per mask, P_c candidate points, P_m matching points.
+
+GT objects are one binary mask per class present (255 excluded, empty included). Masks are
+compared on GT voxels drawn per sample, once per loss call (shared by all prediction sets):
+- matching: ``num_matching_points`` uniform valid voxels;
+- loss: ``oversample_ratio * num_points`` candidates drawn from valid voxels with class
+  weights ``((1 / f_c) / min(1 / f)) ** 0.25`` (uniform without ``class_frequencies``); per
+  matched mask the ``importance_sample_ratio * num_points`` most uncertain (smallest |logit|)
+  candidates, plus the rest as uniform valid voxels shared by the sample's masks.
+Predicted logits at GT voxel centres are the activity-normalised trilinear interpolation of the
+sparse mask-grid logits (:mod:`..layers.sparse_trilinear`); points mostly outside the active
+set get ``inactive_logit`` (empty, no gradient).
+"""
+from dataclasses import dataclass
+from typing import Dict, List, Optional, Sequence, Tuple
+
+import torch
+from mmengine.structures import InstanceData
+from torch import nn
+
+from mmdet.utils import reduce_mean
+from mmdet3d.registry import MODELS, TASK_UTILS
+from ..layers.sparse_trilinear import dense_index_grid, interpolate_sparse, trilinear_corners
+from .point_sampling import class_point_weights, gt_voxels_to_grid_points, sample_valid_voxels
+
+Assignment = Tuple[torch.Tensor, torch.Tensor]
+
+
+@dataclass
+class PointSet:
+    """Points of one sample: corner rows/weights on the mask grid (P, 8), GT labels (P,)."""
+
+    rows: torch.Tensor
+    weights: torch.Tensor
+    labels: torch.Tensor
+
+
+@dataclass
+class SampleTargets:
+    """GT objects (``labels`` (G,) long) and the sample's matching / candidate / random points."""
+
+    labels: torch.Tensor
+    matching: PointSet
+    candidates: PointSet
+    uniform: PointSet
+
+
+def gt_object_labels(gt_occ: torch.Tensor, num_classes: int) -> torch.Tensor:
+    """(G,) long sorted classes present in ``gt_occ`` (255 excluded)."""
+    labels = torch.unique(gt_occ[gt_occ != 255]).long()
+    if labels.numel() and labels.max() >= num_classes:
+        raise ValueError(f'mask_set_criterion.py: GT label {int(labels.max())} >= num_classes '
+                         f'{num_classes}')
+    return labels
+
+
+@MODELS.register_module()
+class MaskSetCriterion(nn.Module):
+    """Losses of one prediction set (see module docstring).
+
+    Args:
+        num_classes (int): K, empty included (the head passes its own).
+        upsample_factor (int): GT resolution / mask-grid resolution (the head passes its own).
+        num_points (int): P. Defaults to 50176.
+        oversample_ratio (float): candidates per point. Defaults to 3.0.
+        importance_sample_ratio (float): share of uncertain points. Defaults to 0.75.
+        num_matching_points (int): P_m. Defaults to 50176.
+        class_frequencies (Sequence[float], optional): f_c for candidate weights.
+        min_activity (float): see ``interpolate_sparse``. Defaults to 0.5.
+        inactive_logit (float): logit of empty points. Defaults to -20.
+        loss_cls (dict): class loss; its ``class_weight`` (K + 1) also weights ``avg_factor``.
+        loss_mask (dict): per-point BCE.
+        loss_dice (dict): Dice.
+        assigner (dict): Hungarian assigner with match costs.
+    """
+
+    def __init__(self, *, num_classes: int, upsample_factor: int, num_points: int = 50176,
+                 oversample_ratio: float = 3.0, importance_sample_ratio: float = 0.75,
+                 num_matching_points: int = 50176,
+                 class_frequencies: Optional[Sequence[float]] = None,
+                 min_activity: float = 0.5, inactive_logit: float = -20.0,
+                 loss_cls: dict = dict(type='mmdet.CrossEntropyLoss', use_sigmoid=False,
+                                       loss_weight=2.0, reduction='mean'),
+                 loss_mask: dict = dict(type='mmdet.CrossEntropyLoss', use_sigmoid=True,
+                                        loss_weight=5.0, reduction='mean'),
+                 loss_dice: dict = dict(type='mmdet.DiceLoss', use_sigmoid=True, activate=True,
+                                        naive_dice=True, eps=1.0, loss_weight=5.0,
+                                        reduction='mean'),
+                 assigner: dict = dict(type='mmdet.HungarianAssigner', match_costs=[
+                     dict(type='mmdet.ClassificationCost', weight=2.0),
+                     dict(type='mmdet.CrossEntropyLossCost', use_sigmoid=True, weight=5.0),
+                     dict(type='mmdet.DiceCost', pred_act=True, eps=1.0, weight=5.0)])) -> None:
+        super().__init__()
+        self.num_classes = num_classes
+        self.upsample_factor = upsample_factor
+        self.num_points = num_points
+        self.num_uncertain = int(importance_sample_ratio * num_points)
+        self.num_candidates = max(int(oversample_ratio * num_points), self.num_uncertain)
+        self.num_matching_points = num_matching_points
+        self.point_weights = (None if class_frequencies is None
+                              else class_point_weights(class_frequencies))
+        self.min_activity = min_activity
+        self.inactive_logit = inactive_logit
+        self.loss_cls = MODELS.build(loss_cls)
+        self.loss_mask = MODELS.build(loss_mask)
+        self.loss_dice = MODELS.build(loss_dice)
+        self.assigner = TASK_UTILS.build(assigner)
+        class_weight = loss_cls.get('class_weight') or [1.0] * (num_classes + 1)
+        if len(class_weight) != num_classes + 1:
+            raise ValueError(f'mask_set_criterion.py: loss_cls.class_weight needs '
+                             f'{num_classes + 1} entries, got {len(class_weight)}')
+        self.register_buffer('class_weight', torch.tensor(class_weight), persistent=False)
+
+    def _point_set(self, flat: torch.Tensor, gt_flat: torch.Tensor, gt_shape: Sequence[int],
+                   index_grid: torch.Tensor, mask_shape: Sequence[int]) -> PointSet:
+        points = gt_voxels_to_grid_points(flat, gt_shape, self.upsample_factor)
+        cells, weights = trilinear_corners(points, mask_shape)
+        return PointSet(index_grid[cells], weights, gt_flat[flat].long())
+
+    def build_targets(self, gt_occ: torch.Tensor, mask_coords: torch.Tensor,
+                      mask_shape: Sequence[int]) -> SampleTargets:
+        """Targets of one sample.
+
+        Args:
+            gt_occ (torch.Tensor): (X, Y, Z) uint8 at GT resolution.
+            mask_coords (torch.Tensor): (V_b, 3) long active mask-grid voxels, in the order of
+                the mask logits' columns.
+            mask_shape (Sequence[int]): mask grid; times ``upsample_factor`` = GT grid.
+        """
+        expected = tuple(int(s) * self.upsample_factor for s in mask_shape)
+        if tuple(gt_occ.shape) != expected:
+            raise ValueError(f'mask_set_criterion.py: gt_occ is {tuple(gt_occ.shape)}, expected '
+                             f'mask grid {tuple(mask_shape)} x {self.upsample_factor}')
+        gt_flat = gt_occ.reshape(-1)
+        index_grid = dense_index_grid(mask_coords, mask_shape)
+        draws = (sample_valid_voxels(gt_flat, self.num_matching_points),
+                 sample_valid_voxels(gt_flat, self.num_candidates, self.point_weights),
+                 sample_valid_voxels(gt_flat, self.num_points - self.num_uncertain))
+        sets = [self._point_set(d, gt_flat, gt_occ.shape, index_grid, mask_shape) for d in draws]
+        return SampleTargets(gt_object_labels(gt_occ, self.num_classes), *sets)
+
+    def _interpolate(self, logits: torch.Tensor, rows: torch.Tensor,
+                     weights: torch.Tensor) -> torch.Tensor:
+        return interpolate_sparse(logits, rows, weights, self.min_activity, self.inactive_logit)
+
+    @torch.no_grad()
+    def assign(self, cls_score: torch.Tensor, mask_logits: torch.Tensor,
+               targets: SampleTargets) -> Assignment:
+        """Hungarian matching of one sample: (M,) query indices and (M,) GT indices."""
+        empty = torch.zeros(0, dtype=torch.long, device=cls_score.device)
+        if targets.labels.numel() == 0:
+            return empty, empty
+        points = targets.matching
+        pred = InstanceData(scores=cls_score,
+                            masks=self._interpolate(mask_logits, points.rows, points.weights))
+        gt_masks = (points.labels[None] == targets.labels[:, None]).float()  # (G, P_m)
+        gt = InstanceData(labels=targets.labels, masks=gt_masks)
+        gt_inds = self.assigner.assign(pred, gt).gt_inds
+        query_index = torch.nonzero(gt_inds > 0).squeeze(1)
+        return query_index, gt_inds[query_index] - 1
+
+    def _mask_points(self, logits: torch.Tensor, targets: SampleTargets,
+                     gt_index: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+        """Point logits (M, P) with grad and binary targets (M, P) of matched masks."""
+        cand = targets.candidates
+        with torch.no_grad():
+            uncertainty = -self._interpolate(logits, cand.rows, cand.weights).abs()  # (M, P_c)
+            picked = uncertainty.topk(self.num_uncertain, dim=1).indices  # (M, P_u)
+        num = logits.shape[0]
+        uni = targets.uniform
+        rows = torch.cat((cand.rows[picked], uni.rows.expand(num, -1, -1)), 1)  # (M, P, 8)
+        weights = torch.cat((cand.weights[picked], uni.weights.expand(num, -1, -1)), 1)
+        labels = torch.cat((cand.labels[picked], uni.labels.expand(num, -1)), 1)  # (M, P)
+        gt = (labels == targets.labels[gt_index][:, None]).float()
+        return self._interpolate(logits, rows, weights), gt
+
+    def forward(self, cls_scores: torch.Tensor, mask_logits: List[torch.Tensor],
+                targets: List[SampleTargets], assignments: Optional[List[Assignment]] = None,
+                query_valid: Optional[torch.Tensor] = None) -> Dict[str, torch.Tensor]:
+        """Losses of one prediction set.
+
+        Args:
+            cls_scores (torch.Tensor): (B, Q, K + 1).
+            mask_logits (list[torch.Tensor]): B tensors (Q, V_b).
+            targets (list[SampleTargets]): from :meth:`build_targets`.
+            assignments (list[tuple], optional): fixed (query, GT) index pairs per sample (DN);
+                None = Hungarian matching.
+            query_valid (torch.Tensor, optional): (B, Q) bool, queries that take part in the
+                class loss (DN padding excluded). Defaults to all.
+
+        Returns:
+            dict[str, torch.Tensor]: ``loss_cls``, ``loss_mask``, ``loss_dice``.
+        """
+        batch, num_queries = cls_scores.shape[:2]
+        class_targets = cls_scores.new_full((batch, num_queries), self.num_classes,
+                                            dtype=torch.long)
+        point_logits, point_gts = [], []
+        for b in range(batch):
+            query_index, gt_index = (assignments[b] if assignments is not None else
+                                     self.assign(cls_scores[b].detach(), mask_logits[b].detach(),
+                                                 targets[b]))
+            class_targets[b, query_index] = targets[b].labels[gt_index]
+            if query_index.numel() and targets[b].uniform.labels.numel():
+                logits, gts = self._mask_points(mask_logits[b][query_index], targets[b], gt_index)
+                point_logits.append(logits)
+                point_gts.append(gts)
+        valid = (torch.ones_like(class_targets, dtype=torch.float) if query_valid is None
+                 else query_valid.float())
+        loss_cls = self.loss_cls(cls_scores.flatten(0, 1), class_targets.flatten(),
+                                 valid.flatten(),
+                                 avg_factor=(self.class_weight[class_targets] * valid).sum())
+        num_masks = sum(x.shape[0] for x in point_logits)
+        num_masks = reduce_mean(cls_scores.new_tensor([float(num_masks)])).clamp(min=1).item()
+        if not point_logits:
+            zero = sum(m.sum() for m in mask_logits) * 0.0
+            return dict(loss_cls=loss_cls, loss_mask=zero, loss_dice=zero)
+        logits, gts = torch.cat(point_logits), torch.cat(point_gts)  # (M, P)
+        return dict(loss_cls=loss_cls,
+                    loss_mask=self.loss_mask(logits.flatten(), gts.flatten(),
+                                             avg_factor=num_masks * logits.shape[1]),
+                    loss_dice=self.loss_dice(logits, gts, avg_factor=num_masks))

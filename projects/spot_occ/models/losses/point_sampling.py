@@ -1,0 +1,62 @@
+"""Choosing GT voxels on which mask losses and matching costs are evaluated (REFERENCE sec. 4).
+
+Glossary: N GT voxels (X * Y * Z at GT resolution), P points, K classes (empty included).
+Only valid voxels (label != 255) are ever drawn.
+"""
+from typing import Optional, Sequence
+
+import torch
+
+
+def class_point_weights(class_frequencies: Sequence[float], power: float = 0.25) -> torch.Tensor:
+    """(256,) draw weight per label: ``((1 / f_c) / min_c(1 / f_c)) ** power``, 0 for 255.
+
+    Args:
+        class_frequencies (Sequence[float]): f_c (any positive scale) for classes 0..K-1.
+        power (float): exponent. Defaults to 0.25.
+    """
+    freq = torch.as_tensor(class_frequencies, dtype=torch.float64)
+    if freq.dim() != 1 or freq.numel() > 255 or (freq <= 0).any():
+        raise ValueError('point_sampling.py: class_frequencies must be K <= 255 positive '
+                         f'numbers, got {list(class_frequencies)}')
+    table = torch.zeros(256, dtype=torch.float64)
+    inv = 1.0 / freq
+    table[:freq.numel()] = (inv / inv.min()) ** power
+    return table.float()
+
+
+def sample_valid_voxels(gt_flat: torch.Tensor,
+                        num_points: int,
+                        weight_table: Optional[torch.Tensor] = None) -> torch.Tensor:
+    """Draw voxels (with replacement) among the valid ones.
+
+    Args:
+        gt_flat (torch.Tensor): (N,) uint8 GT labels.
+        num_points (int): P.
+        weight_table (torch.Tensor, optional): (256,) weight per label; None = uniform.
+
+    Returns:
+        torch.Tensor: (P,) long flat voxel indices; (0,) when no voxel is valid.
+    """
+    valid = torch.nonzero(gt_flat != 255).squeeze(1)  # (N_valid,)
+    if valid.numel() == 0 or num_points == 0:
+        return valid.new_zeros(0)
+    if weight_table is None:
+        pick = torch.randint(valid.numel(), (num_points,), device=gt_flat.device)
+    else:
+        weights = weight_table.to(gt_flat.device)[gt_flat[valid].long()]
+        if not (weights > 0).any():
+            raise ValueError('point_sampling.py: every valid voxel has draw weight 0')
+        pick = torch.multinomial(weights, num_points, replacement=True)
+    return valid[pick]
+
+
+def gt_voxels_to_grid_points(flat_index: torch.Tensor, gt_shape: Sequence[int],
+                             factor: int) -> torch.Tensor:
+    """(P, 3) float coordinates, in voxel units of a grid ``factor`` times coarser, of the
+    centres of GT voxels given by flat C-order index (centre of coarse voxel i at i)."""
+    _, size_y, size_z = (int(s) for s in gt_shape)
+    x = torch.div(flat_index, size_y * size_z, rounding_mode='floor')
+    y = torch.div(flat_index, size_z, rounding_mode='floor') % size_y
+    z = flat_index % size_z
+    return (torch.stack((x, y, z), 1).float() + 0.5) / factor - 0.5

@@ -1,0 +1,140 @@
+"""Prototype attention: equivalences to dense attention and brute force, masks, gradients."""
+import math
+
+import pytest
+import torch
+from einops import rearrange
+
+import projects.spot_occ  # noqa: F401
+from projects.spot_occ.models.layers import SPOTCrossAttention
+from projects.spot_occ.models.layers.prototype_attention import (dense_cosine_attention,
+                                                                 num_prototypes,
+                                                                 prototype_attention,
+                                                                 select_prototypes)
+
+H, Q, N, D = 3, 5, 37, 4
+
+
+def _qkv(seed=0):
+    gen = torch.Generator().manual_seed(seed)
+    return [torch.randn(H, size, D, generator=gen, dtype=torch.float64) for size in (Q, N, N)]
+
+
+def test_num_prototypes_ceil_and_clamp():
+    assert num_prototypes(100, 0.08, min_k=1) == 8
+    assert num_prototypes(101, 0.08, min_k=1) == 9  # ceil(8.08)
+    assert num_prototypes(100, 0.08, min_k=10) == 10
+    assert num_prototypes(5, 0.08, min_k=10) == 5
+    with pytest.raises(ValueError, match='ratio'):
+        num_prototypes(10, 0.0)
+
+
+def test_ratio_one_equals_dense_softmax():
+    query, key, value = _qkv()
+    sparse, index = prototype_attention(query, key, value, ratio=1.0)
+    assert index.shape == (H, Q, N)
+    torch.testing.assert_close(sparse, dense_cosine_attention(query, key, value))
+
+
+def test_default_temperature_is_sqrt_embed_dims():
+    query, key, value = _qkv()
+    out, _ = prototype_attention(query, key, value, ratio=1.0)
+    torch.testing.assert_close(
+        out, dense_cosine_attention(query, key, value, temperature=math.sqrt(H * D)))
+    other, _ = prototype_attention(query, key, value, ratio=1.0, temperature=math.sqrt(D))
+    assert not torch.allclose(out, other)
+
+
+def test_selected_indices_are_brute_force_topk():
+    query, key, value = _qkv(1)
+    k = num_prototypes(N, 0.2)
+    _, index = prototype_attention(query, key, value, ratio=0.2)
+    cosine = torch.einsum('hqd,hnd->hqn', torch.nn.functional.normalize(query, dim=-1),
+                          torch.nn.functional.normalize(key, dim=-1))
+    expected = cosine.argsort(dim=-1, descending=True)[..., :k]
+    assert torch.equal(index.sort(-1).values, expected.sort(-1).values)
+
+
+def test_chunked_equals_unchunked():
+    query, key, value = _qkv(2)
+    full, full_index = prototype_attention(query, key, value, ratio=0.3)
+    for chunk in (1, 4, 10, N):
+        out, index = prototype_attention(query, key, value, ratio=0.3, chunk_size=chunk)
+        assert torch.equal(index.sort(-1).values, full_index.sort(-1).values)
+        torch.testing.assert_close(out, full)
+
+
+def test_autograd_path_equals_inference_path():
+    query, key, value = _qkv(6)
+    fast, fast_index = prototype_attention(query, key, value, ratio=0.2, chunk_size=9)
+    slow, slow_index = prototype_attention(query.requires_grad_(), key, value, ratio=0.2,
+                                           chunk_size=9)
+    assert torch.equal(fast_index, slow_index)
+    torch.testing.assert_close(fast, slow.detach())
+
+
+def test_key_mask_blocks_exactly_outside_keys():
+    query, key, value = _qkv(3)
+    gen = torch.Generator().manual_seed(0)
+    key_mask = torch.rand(Q, N, generator=gen) < 0.5
+    key_mask[0] = False
+    key_mask[0, :3] = True  # fewer allowed keys than k: the rest are invalid slots
+    k = num_prototypes(N, 0.25)
+    index, scores = select_prototypes(torch.nn.functional.normalize(query, dim=-1),
+                                      torch.nn.functional.normalize(key, dim=-1), k, key_mask,
+                                      chunk_size=7)
+    valid = torch.isfinite(scores)
+    for q in range(Q):
+        allowed = set(torch.nonzero(key_mask[q]).squeeze(1).tolist())
+        for h in range(H):
+            chosen = set(index[h, q][valid[h, q]].tolist())
+            assert chosen <= allowed
+            assert len(chosen) == min(k, len(allowed))
+    # the aggregate equals a dense softmax restricted to the allowed keys of row 0
+    out, _ = prototype_attention(query, key, value, ratio=0.25, key_mask=key_mask)
+    ref = dense_cosine_attention(query[:, :1], key[:, :3], value[:, :3],
+                                 temperature=math.sqrt(H * D))
+    torch.testing.assert_close(out[:, :1], ref)
+
+
+def test_fully_blocked_row_falls_back_to_unblocked():
+    query, key, value = _qkv(4)
+    key_mask = torch.ones(Q, N, dtype=torch.bool)
+    key_mask[2] = False
+    masked, _ = prototype_attention(query, key, value, ratio=1.0, key_mask=key_mask)
+    torch.testing.assert_close(masked, dense_cosine_attention(query, key, value))
+
+
+def test_gradients_reach_query_key_value_through_selection():
+    query, key, value = (t.requires_grad_() for t in _qkv(5))
+    out, index = prototype_attention(query, key, value, ratio=0.1, chunk_size=8)
+    out.sum().backward()
+    assert query.grad.abs().sum() > 0
+    selected = torch.zeros(H, N, dtype=torch.bool)
+    selected.scatter_(1, index.flatten(1), True)
+    assert (key.grad.abs().sum(-1) > 0)[selected].all()
+    assert (value.grad.abs().sum(-1)[~selected] == 0).all()
+
+
+def test_spot_cross_attention_ratio_one_is_dense_attention_plus_gated_update():
+    torch.manual_seed(0)
+    layer = SPOTCrossAttention(embed_dims=12, num_heads=3, topk_ratio=1.0, min_k=1,
+                               chunk_size=5).double()
+    query, query_pos = torch.randn(2, 4, 12).double(), torch.randn(2, 4, 12).double()
+    key, value = torch.randn(9, 12).double(), torch.randn(9, 12).double()
+    out = layer.attend_single(query[0], query_pos[0], key, value)
+    query_proj = layer.q_proj(query[0] + query_pos[0])
+    split = 'n (h d) -> h n d'
+    v_agg = dense_cosine_attention(rearrange(query_proj, split, h=3),
+                                   rearrange(layer.k_proj(key), split, h=3),
+                                   rearrange(layer.v_proj(value), split, h=3),
+                                   temperature=math.sqrt(12))
+    expected = layer.gated_update(query[0], query_proj, rearrange(v_agg, 'h q d -> q (h d)'))
+    torch.testing.assert_close(out, expected)
+
+
+def test_spot_cross_attention_rejects_bad_args():
+    with pytest.raises(ValueError, match='divisible'):
+        SPOTCrossAttention(embed_dims=10, num_heads=3)
+    with pytest.raises(ValueError, match='softmax_scale'):
+        SPOTCrossAttention(embed_dims=12, num_heads=3, softmax_scale='c')
