@@ -47,11 +47,13 @@ def main(argv=None):
     args = parser.parse_args(argv)
 
     from mmengine.config import Config
+    from mmengine.registry import init_default_scope
 
     import projects.spot_occ  # noqa: F401  (registers the datasets and transforms)
     from projects.spot_occ.evaluation.functional import confusion_matrix, ssc_scores
 
     cfg = Config.fromfile(args.config)
+    init_default_scope(cfg.get('default_scope', 'mmdet3d'))
     num_classes = cfg.num_classes
     majority = majority_grid(gt_grids(cfg.train_dataloader.dataset), num_classes)
     confusion = dict(all_empty=0, majority=0)
