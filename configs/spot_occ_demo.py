@@ -1,7 +1,7 @@
 # Tiny CPU SPOT-Occ on the synthetic demo world (tools/make_demo_data.py, nuScenes layout):
-# 6 cameras at 64x192, LSS grid 32x32x4 over the nuScenes range, GT 128x128x16; ResNet-18 at
+# 6 cameras at 128x352, LSS grid 32x32x4 over the nuScenes range, GT 128x128x16; ResNet-18 at
 # quarter width, 48-channel pyramid and head with 3 decoder layers and 20 queries. It inherits
-# the paper model and only shrinks sizes; a few hundred iterations take minutes on 2 cores.
+# the paper model and only shrinks sizes; 600 iterations take about 11 minutes on 2 cores.
 _base_ = [
     './_base_/datasets/nus_occ.py', './_base_/models/spot_occ_r50.py',
     './_base_/schedules/adamw_24e.py', './_base_/default_runtime.py'
@@ -9,7 +9,7 @@ _base_ = [
 
 data_root = 'data/demo/nuscenes/'
 occ_root = 'data/demo/nuscenes/nuScenes-Occupancy'
-input_size = (64, 192)  # (H, W) from the synthetic 128x352 images (W, H: multiples of 32)
+input_size = (128, 352)  # (H, W): the synthetic images at full size (W, H multiples of 32)
 occ_size = [128, 128, 16]
 upsample_factor = 4  # GT grid / LSS grid
 lss_grid_size = [size // upsample_factor for size in occ_size]  # 32 x 32 x 4
@@ -87,8 +87,8 @@ val_dataloader = dict(
     dataset=dict(data_root=data_root, occ_root=occ_root, pipeline=test_pipeline))
 test_dataloader = val_dataloader
 
-max_iters = 300
-lr = 1e-3
+max_iters = 600
+lr = 2e-3
 optim_wrapper = dict(optimizer=dict(lr=lr))
 param_scheduler = [
     dict(

@@ -11,7 +11,7 @@ START=$(date +%s)
 mkdir -p "$WORK"
 
 echo "== 1/5 synthetic driving world -> $DATA (nuScenes-Occupancy and SemanticKITTI layouts)"
-"$PY" tools/make_demo_data.py --out "$DATA" ${DEMO_DATA_ARGS:-}
+"$PY" tools/make_demo_data.py --out "$DATA" ${DEMO_DATA_ARGS:---num-train 40 --num-val 4}
 
 echo "== 2/5 training $CONFIG on CPU"
 "$PY" tools/train.py "$CONFIG" --work-dir "$WORK" ${DEMO_TRAIN_ARGS:-}
@@ -24,7 +24,7 @@ echo "== 4/5 trivial baselines on the same scenes"
 "$PY" tools/trivial_baselines.py "$CONFIG" --out "$WORK/baselines.json"
 
 echo "== 5/5 pictures -> $WORK/vis"
-"$PY" tools/visualize.py "$CONFIG" "$CKPT" --out-dir "$WORK/vis" --num-samples 2
+"$PY" tools/visualize.py "$CONFIG" --checkpoint "$CKPT" --out-dir "$WORK/vis" --num-samples 2
 
 "$PY" - "$WORK" "$START" <<'PYEOF'
 import json, sys, time

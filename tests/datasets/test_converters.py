@@ -18,38 +18,70 @@ QUAT_Z90 = [np.cos(np.pi / 4), 0., 0., np.sin(np.pi / 4)]  # [w, x, y, z]
 
 
 def test_quaternion_to_matrix():
-    np.testing.assert_allclose(quaternion_to_matrix(QUAT_Z90),
-                               [[0, -1, 0], [1, 0, 0], [0, 0, 1]], atol=1e-12)
+    np.testing.assert_allclose(
+        quaternion_to_matrix(QUAT_Z90), [[0, -1, 0], [1, 0, 0], [0, 0, 1]], atol=1e-12)
 
 
 def _tables(root, version):
     channels = ('LIDAR_TOP', ) + NUSCENES_CAMERAS
-    sensors = [dict(token=f's_{ch}', channel=ch, modality='lidar' if ch == 'LIDAR_TOP'
-                    else 'camera') for ch in channels]
-    calibs = [dict(token=f'c_{ch}', sensor_token=f's_{ch}', translation=[0., 0., 1.8],
-                   rotation=[1., 0., 0., 0.], camera_intrinsic=[]) for ch in channels[:1]]
-    calibs += [dict(token=f'c_{ch}', sensor_token=f's_{ch}', translation=[1., 2., 1.5],
-                    rotation=QUAT_Z90, camera_intrinsic=[[100, 0, 50], [0, 100, 40], [0, 0, 1]])
-               for ch in channels[1:]]
+    sensors = [
+        dict(token=f's_{ch}', channel=ch, modality='lidar' if ch == 'LIDAR_TOP' else 'camera')
+        for ch in channels
+    ]
+    calibs = [
+        dict(
+            token=f'c_{ch}',
+            sensor_token=f's_{ch}',
+            translation=[0., 0., 1.8],
+            rotation=[1., 0., 0., 0.],
+            camera_intrinsic=[]) for ch in channels[:1]
+    ]
+    calibs += [
+        dict(
+            token=f'c_{ch}',
+            sensor_token=f's_{ch}',
+            translation=[1., 2., 1.5],
+            rotation=QUAT_Z90,
+            camera_intrinsic=[[100, 0, 50], [0, 100, 40], [0, 0, 1]]) for ch in channels[1:]
+    ]
     samples, sample_data, poses = [], [], []
     for index in range(2):
-        samples.append(dict(token=f'sample{index}', timestamp=index, scene_token='scene0',
-                            prev='', next=''))
+        samples.append(
+            dict(token=f'sample{index}', timestamp=index, scene_token='scene0', prev='', next=''))
         for ch in channels:
             token = f'sd_{index}_{ch}'
             # camera ego pose is 1 m ahead of the lidar's (different timestamps)
-            poses.append(dict(token=f'pose_{token}', timestamp=index, rotation=[1., 0, 0, 0],
-                              translation=[0. if ch == 'LIDAR_TOP' else 1., 0., 0.]))
-            sample_data.append(dict(token=token, sample_token=f'sample{index}',
-                                    ego_pose_token=f'pose_{token}',
-                                    calibrated_sensor_token=f'c_{ch}', timestamp=index,
-                                    is_key_frame=True, filename=f'samples/{ch}/{index}.x'))
-        sample_data.append(dict(token=f'sweep{index}', sample_token=f'sample{index}',
-                                ego_pose_token='x', calibrated_sensor_token='c_LIDAR_TOP',
-                                timestamp=index, is_key_frame=False, filename='sweeps/x'))
-    tables = dict(sample=samples, sample_data=sample_data, calibrated_sensor=calibs,
-                  sensor=sensors, ego_pose=poses,
-                  scene=[dict(token='scene0', name='scene-0001')])
+            poses.append(
+                dict(
+                    token=f'pose_{token}',
+                    timestamp=index,
+                    rotation=[1., 0, 0, 0],
+                    translation=[0. if ch == 'LIDAR_TOP' else 1., 0., 0.]))
+            sample_data.append(
+                dict(
+                    token=token,
+                    sample_token=f'sample{index}',
+                    ego_pose_token=f'pose_{token}',
+                    calibrated_sensor_token=f'c_{ch}',
+                    timestamp=index,
+                    is_key_frame=True,
+                    filename=f'samples/{ch}/{index}.x'))
+        sample_data.append(
+            dict(
+                token=f'sweep{index}',
+                sample_token=f'sample{index}',
+                ego_pose_token='x',
+                calibrated_sensor_token='c_LIDAR_TOP',
+                timestamp=index,
+                is_key_frame=False,
+                filename='sweeps/x'))
+    tables = dict(
+        sample=samples,
+        sample_data=sample_data,
+        calibrated_sensor=calibs,
+        sensor=sensors,
+        ego_pose=poses,
+        scene=[dict(token='scene0', name='scene-0001')])
     os.makedirs(osp.join(root, version))
     for name, rows in tables.items():
         with open(osp.join(root, version, f'{name}.json'), 'w') as file:
@@ -65,8 +97,10 @@ def test_nuscenes_from_json_tables(tmp_path):
     split_file = str(tmp_path / 'splits.json')
     with open(split_file, 'w') as file:
         json.dump(dict(train=['scene-0001'], val=[]), file)
-    main(['nuscenes-occ', '--root-path', root, '--occ-path', occ, '--out-dir', out,
-          '--version', 'v1.0-mini', '--split-file', split_file])
+    main([
+        'nuscenes-occ', '--root-path', root, '--occ-path', occ, '--out-dir', out, '--version',
+        'v1.0-mini', '--split-file', split_file
+    ])
     train = mmengine.load(osp.join(out, 'nuscenes_occ_infos_train.pkl'))
     assert len(mmengine.load(osp.join(out, 'nuscenes_occ_infos_val.pkl'))['infos']) == 0
     (info, ) = train['infos']
@@ -76,20 +110,32 @@ def test_nuscenes_from_json_tables(tmp_path):
     np.testing.assert_allclose(cam['sensor2lidar_rotation'], quaternion_to_matrix(QUAT_Z90))
     # cam in lidar = cam ego offset (1, 0, 0) + cam mount (1, 2, 1.5) - lidar mount (0, 0, 1.8)
     np.testing.assert_allclose(cam['sensor2lidar_translation'], [2., 2., -0.3], atol=1e-12)
-    dataset = NuScenesOccDataset(ann_file=osp.join(out, 'nuscenes_occ_infos_train.pkl'),
-                                 data_root=root, occ_root=occ)
+    dataset = NuScenesOccDataset(
+        ann_file=osp.join(out, 'nuscenes_occ_infos_train.pkl'), data_root=root, occ_root=occ)
     assert dataset.get_data_info(0)['img_paths'][0] == osp.join(root, 'samples/CAM_FRONT/1.x')
-    main(['nuscenes-occ', '--root-path', root, '--occ-path', occ, '--out-dir', out,
-          '--version', 'v1.0-mini'])
+    main([
+        'nuscenes-occ', '--root-path', root, '--occ-path', occ, '--out-dir', out, '--version',
+        'v1.0-mini'
+    ])
     assert len(mmengine.load(osp.join(out, 'nuscenes_occ_infos_v1.0-mini.pkl'))['infos']) == 1
 
 
 def _openocc_info(index):
-    cams = {cam: dict(data_path=f'./data/nuscenes/samples/{cam}/{index}.jpg',
-                      cam_intrinsic=np.eye(3), sensor2lidar_rotation=np.eye(3),
-                      sensor2lidar_translation=np.zeros(3)) for cam in NUSCENES_CAMERAS}
-    return dict(token=f't{index}', lidar_path=f'./data/nuscenes/samples/LIDAR_TOP/{index}.bin',
-                lidar_token=f'l{index}', scene_token='s', cams=cams)
+    cams = {
+        cam:
+        dict(
+            data_path=f'./data/nuscenes/samples/{cam}/{index}.jpg',
+            cam_intrinsic=np.eye(3),
+            sensor2lidar_rotation=np.eye(3),
+            sensor2lidar_translation=np.zeros(3))
+        for cam in NUSCENES_CAMERAS
+    }
+    return dict(
+        token=f't{index}',
+        lidar_path=f'./data/nuscenes/samples/LIDAR_TOP/{index}.bin',
+        lidar_token=f'l{index}',
+        scene_token='s',
+        cams=cams)
 
 
 def test_nuscenes_from_openoccupancy(tmp_path):
@@ -97,8 +143,9 @@ def test_nuscenes_from_openoccupancy(tmp_path):
     os.makedirs(osp.join(occ, 'scene_s', 'occupancy'))
     np.save(osp.join(occ, 'scene_s', 'occupancy', 'l0.npy'), np.zeros((0, 4)))
     pkl = str(tmp_path / 'nuscenes_occ_infos_val.pkl')
-    mmengine.dump(dict(infos=[_openocc_info(0), _openocc_info(1)],
-                       metadata=dict(version='v1.0-trainval')), pkl)
+    mmengine.dump(
+        dict(infos=[_openocc_info(0), _openocc_info(1)], metadata=dict(version='v1.0-trainval')),
+        pkl)
     out = str(tmp_path / 'out')
     main(['nuscenes-occ', '--occ-path', occ, '--out-dir', out, '--from-openoccupancy', pkl])
     converted = mmengine.load(osp.join(out, 'nuscenes_occ_infos_val.pkl'))
@@ -112,8 +159,10 @@ def test_nuscenes_from_openoccupancy(tmp_path):
     with pytest.raises(ValueError, match='CAM_BACK.*cam_intrinsic'):
         main(['nuscenes-occ', '--occ-path', occ, '--out-dir', out, '--from-openoccupancy', pkl])
     with pytest.raises(ValueError, match='overwrite'):
-        main(['nuscenes-occ', '--occ-path', occ, '--out-dir', str(tmp_path),
-              '--from-openoccupancy', pkl])
+        main([
+            'nuscenes-occ', '--occ-path', occ, '--out-dir',
+            str(tmp_path), '--from-openoccupancy', pkl
+        ])
     with pytest.raises(ValueError, match='samples/'):
         relative_to_root('/data/other/x.jpg')
 
@@ -128,7 +177,8 @@ def test_semantickitti_infos(tmp_path):
     scanned = SemanticKittiOccDataset(split='val', data_root=root)
     for i in range(2):
         assert dataset.get_data_info(i)['occ_path'] == scanned.get_data_info(i)['occ_path']
-        np.testing.assert_array_equal(dataset.get_data_info(i)['lidar2img'],
-                                      scanned.get_data_info(i)['lidar2img'])
+        np.testing.assert_array_equal(
+            dataset.get_data_info(i)['lidar2img'],
+            scanned.get_data_info(i)['lidar2img'])
     with pytest.raises(FileNotFoundError, match='sequences/11'):
         main(['semantickitti', '--root-path', root, '--out-dir', out, '--splits', 'test'])

@@ -37,18 +37,18 @@ def _nus_info(root, index, occ_root):
         rel = f'samples/{cam}/{index}.jpg'
         os.makedirs(osp.join(root, 'samples', cam), exist_ok=True)
         cv2.imwrite(osp.join(root, rel), np.full((45, 80, 3), 90, np.uint8))
-        cams[cam] = dict(data_path=rel, cam_intrinsic=np.array([[40., 0, 40], [0, 40, 22],
-                                                                [0, 0, 1]]),
-                         sensor2lidar_rotation=np.array([[0., 0, 1], [-1, 0, 0], [0, -1, 0]]),
-                         sensor2lidar_translation=np.array([0., 0, 0]))
+        cams[cam] = dict(
+            data_path=rel,
+            cam_intrinsic=np.array([[40., 0, 40], [0, 40, 22], [0, 0, 1]]),
+            sensor2lidar_rotation=np.array([[0., 0, 1], [-1, 0, 0], [0, -1, 0]]),
+            sensor2lidar_translation=np.array([0., 0, 0]))
     rel = f'samples/LIDAR_TOP/{index}.bin'
     os.makedirs(osp.join(root, 'samples', 'LIDAR_TOP'), exist_ok=True)
     np.array([[5., 0., 0., 1., 0.]], np.float32).tofile(osp.join(root, rel))
     occ_dir = osp.join(occ_root, f'scene_{scene}', 'occupancy')
     os.makedirs(occ_dir, exist_ok=True)
     np.save(osp.join(occ_dir, f'{lidar_token}.npy'), np.array([[1, 2, 3, 4]]))
-    return dict(token=token, lidar_path=rel, lidar_token=lidar_token, scene_token=scene,
-                cams=cams)
+    return dict(token=token, lidar_path=rel, lidar_token=lidar_token, scene_token=scene, cams=cams)
 
 
 @pytest.fixture
@@ -61,14 +61,17 @@ def nus_tree(tmp_path):
 
 def test_nuscenes_dataset_item(nus_tree):
     root, occ_root, _ = nus_tree
-    dataset = NuScenesOccDataset(ann_file='infos.pkl', data_root=root, occ_root=occ_root,
-                                 pipeline=_pipeline('nuscenes', 6, 5))
+    dataset = NuScenesOccDataset(
+        ann_file='infos.pkl',
+        data_root=root,
+        occ_root=occ_root,
+        pipeline=_pipeline('nuscenes', 6, 5))
     assert len(dataset) == 2 and dataset.metainfo['version'] == 'toy'
     info = dataset.get_data_info(1)
     assert info['occ_path'].endswith('scene_scene0/occupancy/lidar1.npy')
     assert info['img_paths'][2].endswith('samples/CAM_FRONT_LEFT/1.jpg')
-    np.testing.assert_allclose(info['lidar2img'][0] @ info['cam2lidar'][0], info['cam2img'][0],
-                               atol=1e-5)
+    np.testing.assert_allclose(
+        info['lidar2img'][0] @ info['cam2lidar'][0], info['cam2img'][0], atol=1e-5)
     item = dataset[0]
     sample = item['data_samples']
     assert item['inputs']['img'].shape == (6, 3, 32, 64)
@@ -93,8 +96,11 @@ def test_nuscenes_dataset_bad_infos(nus_tree, tmp_path):
 def test_skip_bad_samples(nus_tree):
     root, occ_root, _ = nus_tree
     os.remove(osp.join(root, 'samples', 'CAM_BACK', '0.jpg'))
-    kwargs = dict(ann_file='infos.pkl', data_root=root, occ_root=occ_root,
-                  pipeline=_pipeline('nuscenes', 6, 5))
+    kwargs = dict(
+        ann_file='infos.pkl',
+        data_root=root,
+        occ_root=occ_root,
+        pipeline=_pipeline('nuscenes', 6, 5))
     with pytest.raises(FileNotFoundError, match='CAM_BACK/0.jpg'):
         NuScenesOccDataset(**kwargs)[0]
     dataset = NuScenesOccDataset(skip_bad_samples=True, **kwargs)
@@ -111,21 +117,21 @@ def _kitti_tree(root, frames=(0, 5), sequence='08'):
         file.write(f'P0: {p2}\nP2: {p2}\nTr: {tr}\n')
     for frame in range(frames[-1] + 1):
         cv2.imwrite(osp.join(seq, 'image_2', f'{frame:06d}.png'), np.zeros((30, 60, 3), np.uint8))
-        np.array([[10., 0., 0., 1.]], np.float32).tofile(
-            osp.join(seq, 'velodyne', f'{frame:06d}.bin'))
+        np.array([[10., 0., 0., 1.]],
+                 np.float32).tofile(osp.join(seq, 'velodyne', f'{frame:06d}.bin'))
     for frame in frames:
         raw = np.zeros(GRID, np.uint16)
         raw[1, 2, 3] = 40
         raw.tofile(osp.join(seq, 'voxels', f'{frame:06d}.label'))
-        np.zeros(int(np.prod(GRID)) // 8, np.uint8).tofile(
-            osp.join(seq, 'voxels', f'{frame:06d}.invalid'))
+        np.zeros(int(np.prod(GRID)) // 8,
+                 np.uint8).tofile(osp.join(seq, 'voxels', f'{frame:06d}.invalid'))
 
 
 def test_kitti_dataset_scans_labelled_frames(tmp_path):
     root = str(tmp_path / 'kitti')
     _kitti_tree(root)
-    dataset = SemanticKittiOccDataset(split='val', data_root=root,
-                                      pipeline=_pipeline('kitti', 1, 4))
+    dataset = SemanticKittiOccDataset(
+        split='val', data_root=root, pipeline=_pipeline('kitti', 1, 4))
     assert len(dataset) == 2
     assert [dataset.get_data_info(i)['frame_id'] for i in range(2)] == ['000000', '000005']
     info = dataset.get_data_info(0)
@@ -134,8 +140,8 @@ def test_kitti_dataset_scans_labelled_frames(tmp_path):
     sample = dataset[1]['data_samples']
     assert sample.gt_occ.shape == GRID and sample.frame_id == '000005'
     assert int((sample.gt_occ == 9).sum()) == 1  # raw 40 = road = 9
-    test_set = SemanticKittiOccDataset(split='test', sequences=['08'], data_root=root,
-                                       test_mode=True)
+    test_set = SemanticKittiOccDataset(
+        split='test', sequences=['08'], data_root=root, test_mode=True)
     assert len(test_set) == 6 and test_set.get_data_info(3)['occ_path'] is None
 
 

@@ -75,8 +75,9 @@ def _camera():
 
 def test_project_then_unproject_roundtrip():
     lidar2img = _camera()
-    aug = to_img_aug_matrix(crop_flip_rotate_matrix((5, 30), True, 4., (200, 300))
-                            @ resize_matrix((480, 640), (240, 320)))
+    aug = to_img_aug_matrix(
+        crop_flip_rotate_matrix((5, 30), True, 4., (200, 300)) @ resize_matrix((480, 640),
+                                                                               (240, 320)))
     points = np.array([[10., 2., 0.5], [20., -3., 1.], [5., 0., 2.]])
     uvd = project_points(points, lidar2img, aug)
     bda = flip_bda_matrix([True, False, True], [-51.2, -51.2, -5., 51.2, 51.2, 3.])

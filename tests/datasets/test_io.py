@@ -38,9 +38,15 @@ def test_nuscenes_velocity_variant(tmp_path):
 
 
 def test_nuscenes_majority_vote_and_tie(tmp_path):
-    rows = [[0, 0, 1, 3], [0, 0, 1, 7], [0, 0, 1, 7],  # 7 wins 2:1
-            [1, 1, 1, 9], [1, 1, 1, 2],  # tie -> smallest label 2
-            [0, 2, 2, 0], [0, 2, 2, 5]]  # tie with noise -> 0 -> 255
+    rows = [
+        [0, 0, 1, 3],
+        [0, 0, 1, 7],
+        [0, 0, 1, 7],  # 7 wins 2:1
+        [1, 1, 1, 9],
+        [1, 1, 1, 2],  # tie -> smallest label 2
+        [0, 2, 2, 0],
+        [0, 2, 2, 5]
+    ]  # tie with noise -> 0 -> 255
     grid = load_nuscenes_occupancy(_save(tmp_path, rows), SMALL)
     assert grid[1, 0, 0] == 7 and grid[1, 1, 1] == 2 and grid[2, 2, 0] == 255
     assert np.count_nonzero(grid) == 3
@@ -127,9 +133,10 @@ def test_kitti_labels_invalid_msb_first(tmp_path):
     assert grid[0, 1, 0] == 19
 
 
-@pytest.mark.parametrize('num_values, invalid_bytes, message', [
-    (15, None, 'truncated'), (17, None, 'over-long'),
-    (16, [0], 'truncated'), (16, [0, 0, 0], 'over-long')])
+@pytest.mark.parametrize('num_values, invalid_bytes, message', [(15, None, 'truncated'),
+                                                                (17, None, 'over-long'),
+                                                                (16, [0], 'truncated'),
+                                                                (16, [0, 0, 0], 'over-long')])
 def test_kitti_bad_sizes(tmp_path, num_values, invalid_bytes, message):
     label, invalid = _kitti_files(tmp_path, np.zeros(num_values), invalid_bytes)
     with pytest.raises(ValueError, match=message) as err:

@@ -26,9 +26,12 @@ THINGS = {
     'nuscenes': ('barrier', 'bicycle', 'bus', 'car', 'construction_vehicle', 'motorcycle',
                  'pedestrian', 'traffic_cone', 'trailer', 'truck'),
     'kitti': ('car', 'bicycle', 'motorcycle', 'truck', 'other-vehicle', 'person', 'bicyclist',
-              'motorcyclist', 'pole', 'traffic-sign')}
-GROUND = {'nuscenes': ('driveable_surface', 'other_flat', 'sidewalk', 'terrain'),
-          'kitti': ('road', 'parking', 'sidewalk', 'other-ground', 'terrain')}
+              'motorcyclist', 'pole', 'traffic-sign')
+}
+GROUND = {
+    'nuscenes': ('driveable_surface', 'other_flat', 'sidewalk', 'terrain'),
+    'kitti': ('road', 'parking', 'sidewalk', 'other-ground', 'terrain')
+}
 ROAD = {'nuscenes': 'driveable_surface', 'kitti': 'road'}
 
 
@@ -39,8 +42,7 @@ def nus_scene():
 
 @pytest.fixture(scope='module')
 def kitti_scene():
-    return generate_scene(5, 1, 'kitti', grid_size=(64, 64, 8), img_size=(48, 160),
-                          num_azimuth=256)
+    return generate_scene(5, 1, 'kitti', grid_size=(64, 64, 8), img_size=(48, 160), num_azimuth=256)
 
 
 def default_grid(dataset, seed):
@@ -83,10 +85,8 @@ def test_voxelize_any_resolution():
     """One metric scene at two resolutions: every class covers about the same ground area."""
     profile = get_profile('nuscenes')
     prims, _ = street_primitives(np.random.default_rng(3), profile)
-    fine = voxelize(prims, GridSpec(profile.point_cloud_range, (256, 256, 32)),
-                    profile.kind_ids)
-    coarse = voxelize(prims, GridSpec(profile.point_cloud_range, (128, 128, 16)),
-                      profile.kind_ids)
+    fine = voxelize(prims, GridSpec(profile.point_cloud_range, (256, 256, 32)), profile.kind_ids)
+    coarse = voxelize(prims, GridSpec(profile.point_cloud_range, (128, 128, 16)), profile.kind_ids)
     for c in range(1, profile.num_classes):
         fine_bev = (fine == c).any(2).reshape(128, 2, 128, 2).any((1, 3))  # (128, 128)
         coarse_bev = (coarse == c).any(2)
@@ -166,8 +166,8 @@ def test_colours_differ_between_classes(nus_scene):
     distances = np.abs(colors[:, None] - colors[None]).sum(-1)
     assert distances[~np.eye(len(colors), dtype=bool)].min() > 30
     cam = nus_scene.cameras[0]
-    images, _, semantics = render_cameras(nus_scene.clean_labels, nus_scene.grid,
-                                          [cam.lidar2img], cam.img_size, profile.class_colors())
+    images, _, semantics = render_cameras(nus_scene.clean_labels, nus_scene.grid, [cam.lidar2img],
+                                          cam.img_size, profile.class_colors())
     means = [images[0][semantics[0] == c].mean(0) for c in np.unique(semantics[0]) if c]
     assert len(means) >= 3
     gaps = [np.abs(a - b).sum() for i, a in enumerate(means) for b in means[i + 1:]]
@@ -177,21 +177,22 @@ def test_colours_differ_between_classes(nus_scene):
 def test_nuscenes_round_trip(nus_scene, tmp_path):
     scene = nus_scene
     info = write_nuscenes_scene(scene, str(tmp_path), 1_600_000_000_000_000)
-    write_nuscenes_infos(str(tmp_path / NUSCENES_INFO_NAME.format(split='val')), [info],
-                         dict(grid_size=list(scene.grid.shape)))
+    write_nuscenes_infos(
+        str(tmp_path / NUSCENES_INFO_NAME.format(split='val')), [info],
+        dict(grid_size=list(scene.grid.shape)))
     occ = tmp_path / 'nuScenes-Occupancy' / f'scene_{info["scene_token"]}' / 'occupancy' / \
         f'{info["lidar_token"]}.npy'
-    np.testing.assert_array_equal(load_nuscenes_occupancy(str(occ), scene.grid.shape),
-                                  scene.labels)
+    np.testing.assert_array_equal(load_nuscenes_occupancy(str(occ), scene.grid.shape), scene.labels)
     assert (scene.labels == 255).any()
-    np.testing.assert_array_equal(load_points(str(tmp_path / info['lidar_path']), 5),
-                                  scene.points)
+    np.testing.assert_array_equal(load_points(str(tmp_path / info['lidar_path']), 5), scene.points)
     with open(tmp_path / 'nuscenes_occ_infos_val.pkl', 'rb') as file:
         content = pickle.load(file)
     assert content['metadata']['version'] == 'synthetic'
     cams = content['infos'][0]['cams']
-    assert list(cams) == ['CAM_FRONT', 'CAM_FRONT_RIGHT', 'CAM_FRONT_LEFT', 'CAM_BACK',
-                          'CAM_BACK_LEFT', 'CAM_BACK_RIGHT']
+    assert list(cams) == [
+        'CAM_FRONT', 'CAM_FRONT_RIGHT', 'CAM_FRONT_LEFT', 'CAM_BACK', 'CAM_BACK_LEFT',
+        'CAM_BACK_RIGHT'
+    ]
     for cam in scene.cameras:
         record = cams[cam.name]
         assert osp.isfile(tmp_path / record['data_path'])
@@ -203,21 +204,22 @@ def test_kitti_round_trip(kitti_scene, tmp_path):
     scene = kitti_scene
     write_kitti_scene(scene, str(tmp_path), '08', '000000')
     voxels = tmp_path / 'sequences' / '08' / 'voxels'
-    loaded = load_semantickitti_voxels(str(voxels / '000000.label'),
-                                       str(voxels / '000000.invalid'),
-                                       grid_size=scene.grid.shape)
+    loaded = load_semantickitti_voxels(
+        str(voxels / '000000.label'), str(voxels / '000000.invalid'), grid_size=scene.grid.shape)
     expected = np.where(scene.seen, scene.labels, 255)
     np.testing.assert_array_equal(loaded, expected)
     assert (scene.labels == 255).any() and 0.05 < (~scene.seen).mean() < 0.9
-    np.testing.assert_array_equal(load_semantickitti_voxels(
-        str(voxels / '000000.label'), grid_size=scene.grid.shape), scene.labels)
+    np.testing.assert_array_equal(
+        load_semantickitti_voxels(str(voxels / '000000.label'), grid_size=scene.grid.shape),
+        scene.labels)
     packed = np.fromfile(voxels / '000000.bin', np.uint8)
-    np.testing.assert_array_equal(unpack_bits(packed, scene.labels.size),
-                                  lidar_input_occupancy(scene).reshape(-1))
-    calib = read_kitti_calib(str(tmp_path / 'sequences' / '08' / 'calib.txt'),
-                             keys=('P0', 'P1', 'P2', 'P3', 'Tr'))
-    np.testing.assert_allclose(calib['P2'] @ calib['Tr'], scene.cameras[0].lidar2img,
-                               rtol=1e-9, atol=1e-9)
+    np.testing.assert_array_equal(
+        unpack_bits(packed, scene.labels.size),
+        lidar_input_occupancy(scene).reshape(-1))
+    calib = read_kitti_calib(
+        str(tmp_path / 'sequences' / '08' / 'calib.txt'), keys=('P0', 'P1', 'P2', 'P3', 'Tr'))
+    np.testing.assert_allclose(
+        calib['P2'] @ calib['Tr'], scene.cameras[0].lidar2img, rtol=1e-9, atol=1e-9)
     assert load_points(str(tmp_path / 'sequences/08/velodyne/000000.bin'), 4).shape[1] == 4
 
 
@@ -228,21 +230,28 @@ def test_through_datasets(nus_scene, kitti_scene, tmp_path):
     info = write_nuscenes_scene(nus_scene, str(nus_root), 1_600_000_000_000_000)
     write_nuscenes_infos(str(nus_root / 'infos.pkl'), [info], {})
     write_kitti_scene(kitti_scene, str(kitti_root), '08', '000000')
-    for scene, dataset, features in (
-            (nus_scene, NuScenesOccDataset(
-                ann_file='infos.pkl', data_root=str(nus_root),
-                occ_root=str(nus_root / 'nuScenes-Occupancy'), pipeline=[]), 5),
-            (kitti_scene, SemanticKittiOccDataset(split='val', data_root=str(kitti_root),
-                                                  pipeline=[]), 4)):
+    for scene, dataset, features in ((nus_scene,
+                                      NuScenesOccDataset(
+                                          ann_file='infos.pkl',
+                                          data_root=str(nus_root),
+                                          occ_root=str(nus_root / 'nuScenes-Occupancy'),
+                                          pipeline=[]), 5), (kitti_scene,
+                                                             SemanticKittiOccDataset(
+                                                                 split='val',
+                                                                 data_root=str(kitti_root),
+                                                                 pipeline=[]), 4)):
         sample = dataset.get_data_info(0)
-        np.testing.assert_allclose(sample['lidar2img'],
-                                   np.stack([c.lidar2img for c in scene.cameras]),
-                                   rtol=1e-4, atol=1e-3)
+        np.testing.assert_allclose(
+            sample['lidar2img'],
+            np.stack([c.lidar2img for c in scene.cameras]),
+            rtol=1e-4,
+            atol=1e-3)
         from projects.spot_occ.datasets import (LoadDepthFromPoints, LoadMultiViewImages,
                                                 LoadOccupancyGT)
         results = LoadMultiViewImages(num_cameras=len(scene.cameras))(dict(sample))
-        results = LoadOccupancyGT(grid_size=scene.grid.shape,
-                                  num_classes=scene.profile.num_classes)(results)
+        results = LoadOccupancyGT(
+            grid_size=scene.grid.shape, num_classes=scene.profile.num_classes)(
+                results)
         results = LoadDepthFromPoints(num_features=features)(results)
         expected = scene.labels if features == 5 else np.where(scene.seen, scene.labels, 255)
         np.testing.assert_array_equal(results['gt_occ'], expected)
@@ -259,12 +268,11 @@ def test_through_datasets(nus_scene, kitti_scene, tmp_path):
 def test_calibration_constants_match_real_files():
     with open(osp.join(REAL, 'nuscenes/nus_info.pkl'), 'rb') as file:
         sample = pickle.load(file)['data_list'][0]
-    np.testing.assert_allclose(nuscenes_lidar2ego(), sample['lidar_points']['lidar2ego'],
-                               atol=1e-5)
+    np.testing.assert_allclose(nuscenes_lidar2ego(), sample['lidar_points']['lidar2ego'], atol=1e-5)
     for name, ((fx, fy, cx, cy), _, _) in NUSCENES_CAMERAS.items():
         intrinsic = np.asarray(sample['images'][name]['cam2img'])
-        np.testing.assert_allclose(intrinsic[[0, 1, 0, 1], [0, 1, 2, 2]], (fx, fy, cx, cy),
-                                   rtol=1e-6)
+        np.testing.assert_allclose(
+            intrinsic[[0, 1, 0, 1], [0, 1, 2, 2]], (fx, fy, cx, cy), rtol=1e-6)
     from projects.spot_occ.datasets.synthetic.calibration import nuscenes_cameras
     for cam in nuscenes_cameras((900, 1600)):
         cam2ego = sample['images'][cam.name]['cam2ego']
@@ -279,8 +287,11 @@ def test_make_demo_data_tool(tmp_path, capsys):
     import json
 
     from tools.make_demo_data import main
-    main(['--out', str(tmp_path), '--num-train', '2', '--num-val', '1', '--grid', '32', '32',
-          '8', '--img-size', '32', '88', '--azimuth', '128'])
+    main([
+        '--out',
+        str(tmp_path), '--num-train', '2', '--num-val', '1', '--grid', '32', '32', '8',
+        '--img-size', '32', '88', '--azimuth', '128'
+    ])
     assert 'class histogram' in capsys.readouterr().out
     with open(tmp_path / 'nuscenes' / 'nuscenes_occ_infos_train.pkl', 'rb') as file:
         train = pickle.load(file)
@@ -290,8 +301,8 @@ def test_make_demo_data_tool(tmp_path, capsys):
     assert val['infos'][0]['token'] not in {info['token'] for info in train['infos']}
     assert train['metadata']['grid_size'] == [32, 32, 8]
     kitti = tmp_path / 'kitti' / 'sequences'
-    assert sorted(p.name for p in (kitti / '00' / 'voxels').glob('*.label')) == [
-        '000000.label', '000001.label']
+    assert sorted(p.name for p in (kitti / '00' /
+                                   'voxels').glob('*.label')) == ['000000.label', '000001.label']
     assert (kitti / '08' / 'voxels' / '000000.invalid').is_file()
     with open(tmp_path / 'kitti' / 'synthetic_meta.json') as file:
         meta = json.load(file)

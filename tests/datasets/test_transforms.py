@@ -13,10 +13,12 @@ from projects.spot_occ.datasets.transforms import (BEVAugmentation, ImageAugment
 from projects.spot_occ.datasets.transforms.geometry import pixels_to_lidar, project_points
 
 REAL = '/work/shared/data/real_samples'
-NUS_JPG = osp.join(REAL, 'nuscenes/samples/CAM_BACK_LEFT/'
-                   'n015-2018-07-18-11-07-57+0800__CAM_BACK_LEFT__1531883530447423.jpg')
-NUS_BIN = osp.join(REAL, 'nuscenes/samples/LIDAR_TOP/'
-                   'n015-2018-08-02-17-16-37+0800__LIDAR_TOP__1533201470948018.pcd.bin')
+NUS_JPG = osp.join(
+    REAL, 'nuscenes/samples/CAM_BACK_LEFT/'
+    'n015-2018-07-18-11-07-57+0800__CAM_BACK_LEFT__1531883530447423.jpg')
+NUS_BIN = osp.join(
+    REAL, 'nuscenes/samples/LIDAR_TOP/'
+    'n015-2018-08-02-17-16-37+0800__LIDAR_TOP__1533201470948018.pcd.bin')
 NUS_CAMERAS = ('CAM_FRONT', 'CAM_FRONT_RIGHT', 'CAM_FRONT_LEFT', 'CAM_BACK', 'CAM_BACK_LEFT',
                'CAM_BACK_RIGHT')
 needs_real = pytest.mark.skipif(not osp.isdir(REAL), reason=f'{REAL} (real samples) missing')
@@ -33,9 +35,13 @@ def _write_image(path, height, width, dot=None):
 def _results(img_paths, lidar2img=None):
     num = len(img_paths)
     lidar2img = np.tile(np.eye(4), (num, 1, 1)) if lidar2img is None else lidar2img
-    return dict(img_paths=img_paths, sample_idx=0, cam2img=np.tile(np.eye(4), (num, 1, 1)),
-                cam2lidar=np.tile(np.eye(4), (num, 1, 1)), lidar2img=lidar2img,
-                bda_matrix=np.eye(4, dtype=np.float32))
+    return dict(
+        img_paths=img_paths,
+        sample_idx=0,
+        cam2img=np.tile(np.eye(4), (num, 1, 1)),
+        cam2lidar=np.tile(np.eye(4), (num, 1, 1)),
+        lidar2img=lidar2img,
+        bda_matrix=np.eye(4, dtype=np.float32))
 
 
 def test_load_images_rgb_and_errors(tmp_path):
@@ -66,8 +72,8 @@ def test_train_augmentation_dot_follows_matrix(tmp_path):
 
 
 def test_test_augmentation_is_plain_resize_and_bottom_crop(tmp_path):
-    results = LoadMultiViewImages(num_cameras=1)(_results([_write_image(tmp_path / 'a.png',
-                                                                        900, 1600)]))
+    results = LoadMultiViewImages(num_cameras=1)(
+        _results([_write_image(tmp_path / 'a.png', 900, 1600)]))
     results = ImageAugmentation(final_size=(256, 704), is_train=False)(results)
     aug = results['img_aug_matrix'][0]
     scale = 704 / 1600
@@ -83,8 +89,9 @@ def test_bev_augmentation_flips_grid_and_matrix():
     grid = np.zeros((4, 6, 2), np.uint8)
     grid[0, 1, 0] = 3
     pcr = [-2., -3., 0., 2., 3., 2.]
-    results = BEVAugmentation(point_cloud_range=pcr, flip_x_ratio=1., flip_y_ratio=1.)(
-        dict(gt_occ=grid, bda_matrix=np.eye(4, dtype=np.float32)))
+    results = BEVAugmentation(
+        point_cloud_range=pcr, flip_x_ratio=1., flip_y_ratio=1.)(
+            dict(gt_occ=grid, bda_matrix=np.eye(4, dtype=np.float32)))
     assert results['gt_occ'][3, 4, 0] == 3
     np.testing.assert_allclose(np.diag(results['bda_matrix']), [-1, -1, 1, 1])
     off = BEVAugmentation(point_cloud_range=pcr)(dict(gt_occ=grid, bda_matrix=np.eye(4)))
@@ -100,8 +107,9 @@ def test_load_occupancy_gt_by_extension(tmp_path):
     assert results['gt_occ'][3, 2, 1] == 4
     np.zeros(32, np.uint16).tofile(str(tmp_path / 'k.label'))
     np.full(4, 255, np.uint8).tofile(str(tmp_path / 'k.invalid'))
-    results = LoadOccupancyGT(dataset='kitti', grid_size=(4, 4, 2))(
-        dict(occ_path=str(tmp_path / 'k.label'), occ_invalid_path=str(tmp_path / 'k.invalid')))
+    results = LoadOccupancyGT(
+        dataset='kitti', grid_size=(4, 4, 2))(
+            dict(occ_path=str(tmp_path / 'k.label'), occ_invalid_path=str(tmp_path / 'k.invalid')))
     assert (results['gt_occ'] == 255).all()
     with pytest.raises(ValueError, match='built for'):
         LoadOccupancyGT(dataset='kitti')(dict(occ_path=str(tmp_path / 'o.npy')))
@@ -176,8 +184,7 @@ def test_real_kitti_depth_map_inverts_to_the_points():
     rows, cols = np.nonzero(depth)
     assert len(rows) > 50 and depth[rows, cols].min() > 1.
     uvd = np.stack([cols, rows, depth[rows, cols]], axis=1).astype(np.float64)
-    lidar = pixels_to_lidar(uvd, results['lidar2img'][0], results['img_aug_matrix'][0],
-                            np.eye(4))
+    lidar = pixels_to_lidar(uvd, results['lidar2img'][0], results['img_aug_matrix'][0], np.eye(4))
     points = np.fromfile(osp.join(REAL, 'kitti/training/velodyne/000000.bin'),
                          np.float32).reshape(-1, 4)[:, :3]
     nearest = np.linalg.norm(lidar[:, None] - points[None], axis=2).min(axis=1)
@@ -196,8 +203,9 @@ def test_depth_ignores_bda(tmp_path):
         results = _results([path], lidar2img[None])
         results.update(lidar_path=str(tmp_path / 'p.bin'), gt_occ=np.zeros((4, 4, 2), np.uint8))
         results = LoadMultiViewImages(num_cameras=1)(results)
-        results = BEVAugmentation(point_cloud_range=[-1, -1, -1, 1, 1, 1], flip_x_ratio=ratio,
-                                  flip_y_ratio=ratio)(results)
+        results = BEVAugmentation(
+            point_cloud_range=[-1, -1, -1, 1, 1, 1], flip_x_ratio=ratio, flip_y_ratio=ratio)(
+                results)
         maps.append(LoadDepthFromPoints(num_features=4)(results)['gt_depth'])
     np.testing.assert_array_equal(maps[0], maps[1])
     assert np.count_nonzero(maps[0]) == 2
@@ -207,8 +215,7 @@ def test_pack_produces_the_contract(tmp_path):
     paths = [_write_image(tmp_path / f'{i}.png', 20, 30) for i in range(2)]
     results = LoadMultiViewImages(num_cameras=2)(_results(paths))
     results = ImageAugmentation(final_size=(16, 24), is_train=False)(results)
-    results.update(gt_occ=np.ones((4, 4, 2), np.uint8), gt_depth=np.zeros((2, 16, 24)),
-                   token='abc')
+    results.update(gt_occ=np.ones((4, 4, 2), np.uint8), gt_depth=np.zeros((2, 16, 24)), token='abc')
     packed = PackOccInputs()(results)
     img, sample = packed['inputs']['img'], packed['data_samples']
     assert img.dtype == torch.uint8 and img.shape == (2, 3, 16, 24)

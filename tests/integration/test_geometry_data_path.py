@@ -73,13 +73,21 @@ def train_pipeline(dataset, num_cameras, num_features, final_size, point_cloud_r
     flip_x, flip_y, flip_z = (float(flip) for flip in bda_flips)
     return [
         dict(type='LoadMultiViewImages', num_cameras=num_cameras),
-        dict(type='ImageAugmentation', final_size=final_size, is_train=True,
-             resize_jitter=(-0.06, 0.11), flip_ratio=img_flip_ratio, rotate_range=(-5.4, 5.4)),
+        dict(
+            type='ImageAugmentation',
+            final_size=final_size,
+            is_train=True,
+            resize_jitter=(-0.06, 0.11),
+            flip_ratio=img_flip_ratio,
+            rotate_range=(-5.4, 5.4)),
         dict(type='LoadOccupancyGT', dataset=dataset, grid_size=GRID),
-        dict(type='BEVAugmentation', point_cloud_range=point_cloud_range, flip_x_ratio=flip_x,
-             flip_y_ratio=flip_y, flip_z_ratio=flip_z),
-        dict(type='LoadDepthFromPoints', num_features=num_features, min_depth=1.0,
-             max_depth=60.0),
+        dict(
+            type='BEVAugmentation',
+            point_cloud_range=point_cloud_range,
+            flip_x_ratio=flip_x,
+            flip_y_ratio=flip_y,
+            flip_z_ratio=flip_z),
+        dict(type='LoadDepthFromPoints', num_features=num_features, min_depth=1.0, max_depth=60.0),
         dict(type='PackOccInputs'),
     ]
 
@@ -90,8 +98,12 @@ def nus_item(data, bda_flips, seed=0):
     pipeline = train_pipeline('nuscenes', 6, 5, NUS_FINAL, pcr, 0.5, bda_flips)
     with _scope():
         dataset = DATASETS.build(
-            dict(type='NuScenesOccDataset', ann_file=data['ann_file'], data_root=data['root'],
-                 occ_root=osp.join(data['root'], 'nuScenes-Occupancy'), pipeline=pipeline))
+            dict(
+                type='NuScenesOccDataset',
+                ann_file=data['ann_file'],
+                data_root=data['root'],
+                occ_root=osp.join(data['root'], 'nuScenes-Occupancy'),
+                pipeline=pipeline))
         np.random.seed(seed)
         return dataset[0]
 
@@ -102,8 +114,12 @@ def kitti_item(data, img_flip_ratio, bda_flips, seed=0):
     pipeline = train_pipeline('kitti', 1, 4, KITTI_FINAL, pcr, img_flip_ratio, bda_flips)
     with _scope():
         dataset = DATASETS.build(
-            dict(type='SemanticKittiOccDataset', split='train', data_root=data['root'],
-                 sequences=('00', ), pipeline=pipeline))
+            dict(
+                type='SemanticKittiOccDataset',
+                split='train',
+                data_root=data['root'],
+                sequences=('00', ),
+                pipeline=pipeline))
         np.random.seed(seed)
         return dataset[0]
 
@@ -114,17 +130,20 @@ def lift_depth_pixels(sample, cam, img_aug_matrix=None, bda_matrix=None):
     meta = sample.metainfo
     depth = sample.gt_depth[cam].numpy()  # (H, W)
     rows, cols = np.nonzero(depth)
-    uvd = torch.tensor(np.stack([cols, rows, depth[rows, cols]], 1),
-                       dtype=torch.float64)[:, None, None]  # (P, 1, 1, 3) as (D, h, w, 3)
+    uvd = torch.tensor(
+        np.stack([cols, rows, depth[rows, cols]], 1),
+        dtype=torch.float64)[:, None, None]  # (P, 1, 1, 3) as (D, h, w, 3)
 
     def matrix(value):
         return torch.as_tensor(np.asarray(value, np.float64))
 
     aug = meta['img_aug_matrix'][cam] if img_aug_matrix is None else img_aug_matrix
     bda = meta['bda_matrix'] if bda_matrix is None else bda_matrix
-    points = frustum_to_lidar(uvd, matrix(meta['cam2img'][cam])[None, None],
+    points = frustum_to_lidar(uvd,
+                              matrix(meta['cam2img'][cam])[None, None],
                               matrix(meta['cam2lidar'][cam])[None, None],
-                              matrix(aug)[None, None], matrix(bda)[None])  # (1, 1, P, 1, 1, 3)
+                              matrix(aug)[None, None],
+                              matrix(bda)[None])  # (1, 1, P, 1, 1, 3)
     return points.reshape(-1, 3)
 
 
@@ -139,8 +158,8 @@ def near_occupied_fraction(points, gt_occ, point_cloud_range):
 
 
 def all_cameras(sample, **kwargs):
-    return torch.cat([lift_depth_pixels(sample, cam, **kwargs)
-                      for cam in range(sample.gt_depth.shape[0])])
+    return torch.cat(
+        [lift_depth_pixels(sample, cam, **kwargs) for cam in range(sample.gt_depth.shape[0])])
 
 
 def check_sample_geometry(sample, point_cloud_range, num_features):
@@ -153,7 +172,8 @@ def check_sample_geometry(sample, point_cloud_range, num_features):
     np.testing.assert_allclose(
         meta['lidar2img'],
         meta['cam2img'].astype(np.float64) @ np.linalg.inv(meta['cam2lidar'].astype(np.float64)),
-        rtol=1e-4, atol=1e-3)
+        rtol=1e-4,
+        atol=1e-3)
     points = all_cameras(sample)  # (P, 3)
     assert len(points) > 500, f'only {len(points)} depth pixels: scene or pipeline broken'
     hit = near_occupied_fraction(points, gt_occ, point_cloud_range)
@@ -182,15 +202,15 @@ def test_nuscenes_lifted_depth_lands_on_gt(nus_data, bda_flips):
     assert (dets < 0).any() and (dets > 0).any(), 'seed gives no mix of image flips'
     assert np.abs(aug[:, 0, 1]).max() > 1e-3, 'no image rotation drawn'
     assert np.ptp(np.sqrt(np.abs(dets))) > 1e-3, 'no resize jitter drawn'
-    np.testing.assert_allclose(np.diag(sample.metainfo['bda_matrix'])[:3],
-                               [-1. if flip else 1. for flip in bda_flips])
+    np.testing.assert_allclose(
+        np.diag(sample.metainfo['bda_matrix'])[:3], [-1. if flip else 1. for flip in bda_flips])
     hit = check_sample_geometry(sample, pcr, num_features=5)
-    control = near_occupied_fraction(all_cameras(sample, img_aug_matrix=np.eye(4)),
-                                     sample.gt_occ.numpy(), pcr)
+    control = near_occupied_fraction(
+        all_cameras(sample, img_aug_matrix=np.eye(4)), sample.gt_occ.numpy(), pcr)
     assert control < MAX_CONTROL_FRACTION < hit, f'no power: control {control:.3f}'
     if any(bda_flips):
-        control = near_occupied_fraction(all_cameras(sample, bda_matrix=np.eye(4)),
-                                         sample.gt_occ.numpy(), pcr)
+        control = near_occupied_fraction(
+            all_cameras(sample, bda_matrix=np.eye(4)), sample.gt_occ.numpy(), pcr)
         assert control < MAX_CONTROL_FRACTION, f'no power: control without bda {control:.3f}'
 
 
@@ -204,14 +224,14 @@ def test_kitti_lifted_depth_lands_on_gt(kitti_data, img_flip_ratio, bda_flips):
     aug = sample.metainfo['img_aug_matrix'][0]
     assert (np.linalg.det(aug[:2, :2]) < 0) == (img_flip_ratio == 1.0)
     assert abs(aug[0, 1]) > 1e-4, 'no image rotation drawn'
-    np.testing.assert_allclose(np.diag(sample.metainfo['bda_matrix'])[:3],
-                               [-1. if flip else 1. for flip in bda_flips])
+    np.testing.assert_allclose(
+        np.diag(sample.metainfo['bda_matrix'])[:3], [-1. if flip else 1. for flip in bda_flips])
     # KITTI cam2img is P2 with a translation column: it must survive the dataset.
     assert np.abs(sample.metainfo['cam2img'][0, :3, 3]).max() > 0
     hit = check_sample_geometry(sample, pcr, num_features=4)
     if any(bda_flips):
-        control = near_occupied_fraction(all_cameras(sample, bda_matrix=np.eye(4)),
-                                         sample.gt_occ.numpy(), pcr)
+        control = near_occupied_fraction(
+            all_cameras(sample, bda_matrix=np.eye(4)), sample.gt_occ.numpy(), pcr)
         assert control < MAX_CONTROL_FRACTION < hit, f'no power: control {control:.3f}'
 
 
@@ -231,8 +251,8 @@ def test_lss_lift_matches_data_layer_unprojection(nus_data, kitti_data, dataset)
         expected = pixels_to_lidar(uvd, meta['lidar2img'][cam].astype(np.float64),
                                    meta['img_aug_matrix'][cam].astype(np.float64),
                                    meta['bda_matrix'].astype(np.float64))
-        np.testing.assert_allclose(lift_depth_pixels(sample, cam).numpy(), expected,
-                                   atol=5e-3, rtol=0)
+        np.testing.assert_allclose(
+            lift_depth_pixels(sample, cam).numpy(), expected, atol=5e-3, rtol=0)
 
 
 @pytest.mark.parametrize('dataset', ['nuscenes', 'kitti'])
@@ -257,11 +277,11 @@ def test_frustum_point_at_gt_depth_projects_back_to_its_pixel(nus_data, kitti_da
         if not len(uvd):
             continue
         frustum = uvd[:, None, None]  # (P, 1, 1, 3)
-        points = frustum_to_lidar(
-            frustum, torch.as_tensor(meta['cam2img'][cam]).double()[None, None],
-            torch.as_tensor(meta['cam2lidar'][cam]).double()[None, None],
-            torch.as_tensor(meta['img_aug_matrix'][cam]).double()[None, None],
-            torch.as_tensor(bda)[None]).reshape(-1, 3).numpy()
+        points = frustum_to_lidar(frustum,
+                                  torch.as_tensor(meta['cam2img'][cam]).double()[None, None],
+                                  torch.as_tensor(meta['cam2lidar'][cam]).double()[None, None],
+                                  torch.as_tensor(meta['img_aug_matrix'][cam]).double()[None, None],
+                                  torch.as_tensor(bda)[None]).reshape(-1, 3).numpy()
         unflipped = np.concatenate([points, np.ones((len(points), 1))], 1) @ np.linalg.inv(bda).T
         back = project_points(unflipped[:, :3], meta['lidar2img'][cam].astype(np.float64),
                               meta['img_aug_matrix'][cam].astype(np.float64))
@@ -306,9 +326,10 @@ def test_packed_images_are_the_rendered_images_through_img_aug_matrix(nus_data, 
         swapped = np.abs(expected[..., ::-1] - image)[inside].mean()
         mirrored, inside_m = warp_by_matrix(rendered, mirror @ aug[cam], image.shape[:2])
         mirrored = np.abs(mirrored - image)[inside_m].mean()
-        assert min(swapped, mirrored) > max(8.0, 2 * error), (
-            f'camera {cam}: no power (error {error:.1f}, swapped {swapped:.1f}, mirrored '
-            f'{mirrored:.1f})')
+        assert min(swapped, mirrored) > max(
+            8.0, 2 *
+            error), (f'camera {cam}: no power (error {error:.1f}, swapped {swapped:.1f}, mirrored '
+                     f'{mirrored:.1f})')
 
 
 @pytest.mark.parametrize('dataset', ['nuscenes', 'kitti'])

@@ -41,9 +41,9 @@ def pooled_half_space(axis, boundary):
     index = np.stack(np.meshgrid(*[np.arange(s) for s in gt_shape], indexing='ij'),
                      -1).reshape(-1, 3)  # (G, 3)
     below = index[:, axis] < boundary * FACTOR  # (G,)
-    voxels = voxel_pooling(torch.tensor(centres, dtype=torch.float32)[None],
-                           torch.tensor(below, dtype=torch.float32)[None, :, None],
-                           NUS_RANGE, LSS_SHAPE)
+    voxels = voxel_pooling(
+        torch.tensor(centres, dtype=torch.float32)[None],
+        torch.tensor(below, dtype=torch.float32)[None, :, None], NUS_RANGE, LSS_SHAPE)
     assert voxels.coords.shape[0] == int(np.prod(LSS_SHAPE)), 'GT centres miss LSS voxels'
     return voxels, gt_shape, below.reshape(gt_shape)
 
@@ -64,8 +64,9 @@ def test_head_inference_puts_mask_grid_boundary_on_gt_boundary(axis, boundary):
     voxels, gt_shape, below = pooled_half_space(axis, boundary)
     cls_logits, masks = two_query_logits(voxels)
     coords = voxels.coords[:, 1:].long()  # (V, 3)
-    labels = semantic_inference.semantic_from_sparse_masks(
-        cls_logits, masks, coords, voxels.spatial_shape, FACTOR)  # (fX, fY, fZ)
+    labels = semantic_inference.semantic_from_sparse_masks(cls_logits, masks, coords,
+                                                           voxels.spatial_shape,
+                                                           FACTOR)  # (fX, fY, fZ)
     assert tuple(labels.shape) == gt_shape
     expected = torch.from_numpy(np.where(below, 1, 2).astype(np.uint8))
     wrong = (labels != expected).nonzero()

@@ -42,9 +42,10 @@ def _scope():
 def demo_root(tmp_path_factory):
     """nuScenes-layout demo data (2 train, 1 val scenes) at the demo config's grid."""
     out = str(tmp_path_factory.mktemp('demo'))
-    make_demo_data.main(['--out', out, '--num-train', '2', '--num-val', '1', '--seed', '0',
-                         '--grid', '128', '128', '16', '--img-size', '64', '176',
-                         '--azimuth', '256', '--format', 'nuscenes'])
+    make_demo_data.main([
+        '--out', out, '--num-train', '2', '--num-val', '1', '--seed', '0', '--grid', '128', '128',
+        '16', '--img-size', '64', '176', '--azimuth', '256', '--format', 'nuscenes'
+    ])
     return osp.join(out, 'nuscenes')
 
 
@@ -103,8 +104,7 @@ def test_demo_train_batch_through_data_preprocessor(demo_root, train_batch):
     num_cams, (img_h, img_w) = cfg.num_cameras, tuple(cfg.model.view_transformer.image_size)
     raw = train_batch['inputs']['img']
     assert len(raw) == batch_size
-    assert all(img.dtype == torch.uint8 and img.shape == (num_cams, 3, img_h, img_w)
-               for img in raw)
+    assert all(img.dtype == torch.uint8 and img.shape == (num_cams, 3, img_h, img_w) for img in raw)
     with _scope():
         preprocessor = MODELS.build(cfg.model.data_preprocessor)
     data = preprocessor(train_batch, training=True)
@@ -133,7 +133,8 @@ def check_sample_contract(sample, cfg, depth_step):
     np.testing.assert_allclose(
         meta['lidar2img'],
         meta['cam2img'].astype(np.float64) @ np.linalg.inv(meta['cam2lidar'].astype(np.float64)),
-        rtol=1e-4, atol=1e-3)
+        rtol=1e-4,
+        atol=1e-3)
     gt_occ = sample.gt_occ
     assert gt_occ.dtype == torch.uint8 and tuple(gt_occ.shape) == tuple(cfg.occ_size)
     values = set(torch.unique(gt_occ).tolist())
@@ -158,7 +159,8 @@ def require_registered(model_cfg):
     """Skip (loudly) when a model component is not registered yet."""
     names = [model_cfg.type, model_cfg.data_preprocessor.type] + [
         model_cfg[key].type for key in ('img_backbone', 'img_neck', 'view_transformer',
-                                        'sparse_encoder', 'sparse_pyramid', 'occ_head')]
+                                        'sparse_encoder', 'sparse_pyramid', 'occ_head')
+    ]
     with _scope():
         missing = [name for name in names if MODELS.get(name) is None]
     if missing:

@@ -1,9 +1,9 @@
 """Denoising query generator: queries, self-attention mask, guidance, fixed assignments."""
 import pytest
 import torch
+from mmdet3d.registry import MODELS
 
 import projects.spot_occ  # noqa: F401
-from mmdet3d.registry import MODELS
 
 K, C, Q, H = 5, 8, 3, 2
 
@@ -52,8 +52,10 @@ def test_label_noise_flips_labels():
 def test_guidance_masks_and_modes():
     gen = _generator(num_groups=2, guidance='first')
     _, _, meta = gen([torch.tensor([0, 3]), torch.tensor([1])], Q, H)
-    presence = [torch.tensor([[True, False, False], [False, True, True]]),
-                torch.tensor([[False, False, True]])]
+    presence = [
+        torch.tensor([[True, False, False], [False, True, True]]),
+        torch.tensor([[False, False, True]])
+    ]
     guide = gen.guidance_masks(presence, meta)
     assert guide.shape == (2, 4, 3)
     assert guide[0].tolist() == [[True, False, False], [False, True, True]] * 2

@@ -1,13 +1,12 @@
 """Sparse interpolation, point sampling, semantic inference and the set criterion's losses."""
 import torch
 import torch.nn.functional as F
+from mmdet3d.registry import MODELS
 
 import projects.spot_occ  # noqa: F401
-from mmdet3d.registry import MODELS
 from projects.spot_occ.models.layers.position_encoding import grid_coords
 from projects.spot_occ.models.layers.semantic_inference import semantic_from_sparse_masks
-from projects.spot_occ.models.layers.sparse_trilinear import (dense_index_grid,
-                                                              interpolate_sparse,
+from projects.spot_occ.models.layers.sparse_trilinear import (dense_index_grid, interpolate_sparse,
                                                               trilinear_corners)
 from projects.spot_occ.models.losses.point_sampling import (class_point_weights,
                                                             gt_voxels_to_grid_points,
@@ -28,18 +27,22 @@ def test_all_active_interpolation_equals_trilinear_upsampling():
     points, out_shape = _upsampled_points()
     cells, weights = trilinear_corners(points, SHAPE)
     out = interpolate_sparse(values, dense_index_grid(coords, SHAPE)[cells], weights.double())
-    ref = F.interpolate(values.view(1, 2, *SHAPE), scale_factor=FACTOR, mode='trilinear',
-                        align_corners=False)
+    ref = F.interpolate(
+        values.view(1, 2, *SHAPE), scale_factor=FACTOR, mode='trilinear', align_corners=False)
     torch.testing.assert_close(out.view(2, *out_shape), ref[0])
 
 
 def test_inactive_regions_are_empty_and_active_values_normalised():
     coords = torch.tensor([[0, 0, 0]])
     values = torch.tensor([[3.0]])
-    cells, weights = trilinear_corners(torch.tensor([[0.0, 0.0, 0.0], [0.25, 0.0, 0.0],
-                                                     [2.0, 3.0, 1.0]]), SHAPE)
-    out = interpolate_sparse(values, dense_index_grid(coords, SHAPE)[cells], weights,
-                             min_activity=0.5, inactive_value=-20.0)
+    cells, weights = trilinear_corners(
+        torch.tensor([[0.0, 0.0, 0.0], [0.25, 0.0, 0.0], [2.0, 3.0, 1.0]]), SHAPE)
+    out = interpolate_sparse(
+        values,
+        dense_index_grid(coords, SHAPE)[cells],
+        weights,
+        min_activity=0.5,
+        inactive_value=-20.0)
     assert out.tolist() == [[3.0, 3.0, -20.0]]
 
 
@@ -47,8 +50,8 @@ def test_semantic_inference_matches_pointwise_reference():
     torch.manual_seed(0)
     coords = grid_coords(SHAPE)[torch.randperm(24)[:15]]
     cls_logits, mask_logits = torch.randn(4, 6), torch.randn(4, 15)
-    labels = semantic_from_sparse_masks(cls_logits, mask_logits, coords, SHAPE, FACTOR,
-                                        chunk_size=1)
+    labels = semantic_from_sparse_masks(
+        cls_logits, mask_logits, coords, SHAPE, FACTOR, chunk_size=1)
     points, out_shape = _upsampled_points()
     cells, weights = trilinear_corners(points, SHAPE)
     rows = dense_index_grid(coords, SHAPE)[cells]
@@ -68,12 +71,18 @@ def test_point_weights_and_valid_sampling():
     drawn = sample_valid_voxels(gt, 200, weights)
     assert set(drawn.tolist()) <= {1, 3}
     assert (drawn == 1).sum() > (drawn == 3).sum()
-    assert sample_valid_voxels(torch.full((4,), 255, dtype=torch.uint8), 5).numel() == 0
+    assert sample_valid_voxels(torch.full((4, ), 255, dtype=torch.uint8), 5).numel() == 0
 
 
 def _criterion(**kwargs):
-    return MODELS.build(dict(type='MaskSetCriterion', num_classes=3, upsample_factor=FACTOR,
-                             num_points=16, num_matching_points=16, **kwargs))
+    return MODELS.build(
+        dict(
+            type='MaskSetCriterion',
+            num_classes=3,
+            upsample_factor=FACTOR,
+            num_points=16,
+            num_matching_points=16,
+            **kwargs))
 
 
 def _scene_inputs(num_queries=4):
@@ -104,13 +113,12 @@ def test_fixed_assignment_and_perfect_prediction_losses():
     assert targets[0].labels.tolist() == [0, 2]
     is_two = (coords[:, 0] < 2).float()
     masks = [torch.stack([(1 - is_two) * 40 - 20, is_two * 40 - 20, torch.full_like(is_two, -20)])]
-    cls_scores = torch.tensor([[[20.0, -20, -20, -20], [-20, -20, 20, -20],
-                                [-20, -20, -20, 20]]])
+    cls_scores = torch.tensor([[[20.0, -20, -20, -20], [-20, -20, 20, -20], [-20, -20, -20, 20]]])
     pairs = [(torch.tensor([0, 1]), torch.tensor([0, 1]))]
     losses = criterion(cls_scores, masks, targets, assignments=pairs)
     assert all(v < 1e-3 for v in losses.values()), losses
-    swapped = criterion(cls_scores, masks, targets,
-                        assignments=[(torch.tensor([0, 1]), torch.tensor([1, 0]))])
+    swapped = criterion(
+        cls_scores, masks, targets, assignments=[(torch.tensor([0, 1]), torch.tensor([1, 0]))])
     assert swapped['loss_cls'] > 1 and swapped['loss_dice'] > 1
     hungarian = criterion(cls_scores, masks, targets)
     assert all(v < 1e-3 for v in hungarian.values()), hungarian

@@ -75,7 +75,7 @@ def test_class_presence_ignores_255():
 
 
 def test_layerwise_mean_iou_by_hand():
-    masks = torch.tensor([[[1, 1, 0, 0], [0, 0, 0, 0]],
-                          [[1, 0, 0, 0], [0, 0, 0, 0]],
-                          [[0, 1, 0, 0], [1, 0, 0, 0]]], dtype=torch.bool)
+    masks = torch.tensor([[[1, 1, 0, 0], [0, 0, 0, 0]], [[1, 0, 0, 0], [0, 0, 0, 0]],
+                          [[0, 1, 0, 0], [1, 0, 0, 0]]],
+                         dtype=torch.bool)
     torch.testing.assert_close(layerwise_mean_iou(masks), torch.tensor([0.75, 0.0]))

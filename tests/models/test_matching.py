@@ -1,25 +1,31 @@
 """Hungarian matching of the set criterion: per-sample independence and sanity."""
 import torch
+from mmdet3d.registry import MODELS
 
 import projects.spot_occ  # noqa: F401
-from mmdet3d.registry import MODELS
 from projects.spot_occ.models.layers.position_encoding import grid_coords
 
 SHAPE, FACTOR, NUM_CLASSES, Q = (4, 4, 2), 2, 4, 6
 
 
 def _criterion():
-    return MODELS.build(dict(type='MaskSetCriterion', num_classes=NUM_CLASSES,
-                             upsample_factor=FACTOR, num_points=32, num_matching_points=64))
+    return MODELS.build(
+        dict(
+            type='MaskSetCriterion',
+            num_classes=NUM_CLASSES,
+            upsample_factor=FACTOR,
+            num_points=32,
+            num_matching_points=64))
 
 
 def _sample(seed):
     gen = torch.Generator().manual_seed(seed)
-    gt = torch.randint(0, NUM_CLASSES, [s * FACTOR for s in SHAPE], generator=gen,
-                       dtype=torch.uint8)
+    gt = torch.randint(
+        0, NUM_CLASSES, [s * FACTOR for s in SHAPE], generator=gen, dtype=torch.uint8)
     coords = grid_coords(SHAPE)[torch.randperm(32, generator=gen)[:20]]
-    return gt, coords, torch.randn(Q, NUM_CLASSES + 1, generator=gen), torch.randn(Q, 20,
-                                                                                   generator=gen)
+    return gt, coords, torch.randn(
+        Q, NUM_CLASSES + 1, generator=gen), torch.randn(
+            Q, 20, generator=gen)
 
 
 def test_batch_of_two_equals_two_single_calls():
@@ -30,8 +36,7 @@ def test_batch_of_two_equals_two_single_calls():
     cls_scores = torch.stack([s[2] for s in samples])
     masks = [s[3] for s in samples]
     batch = criterion(cls_scores, masks, targets)
-    singles = [criterion(cls_scores[b:b + 1], masks[b:b + 1], targets[b:b + 1])
-               for b in range(2)]
+    singles = [criterion(cls_scores[b:b + 1], masks[b:b + 1], targets[b:b + 1]) for b in range(2)]
     for b in range(2):
         pair = criterion.assign(cls_scores[b], masks[b], targets[b])
         query_index, gt_index = pair

@@ -67,8 +67,8 @@ def test_chunked_equals_unchunked():
 def test_autograd_path_equals_inference_path():
     query, key, value = _qkv(6)
     fast, fast_index = prototype_attention(query, key, value, ratio=0.2, chunk_size=9)
-    slow, slow_index = prototype_attention(query.requires_grad_(), key, value, ratio=0.2,
-                                           chunk_size=9)
+    slow, slow_index = prototype_attention(
+        query.requires_grad_(), key, value, ratio=0.2, chunk_size=9)
     assert torch.equal(fast_index, slow_index)
     torch.testing.assert_close(fast, slow.detach())
 
@@ -80,9 +80,12 @@ def test_key_mask_blocks_exactly_outside_keys():
     key_mask[0] = False
     key_mask[0, :3] = True  # fewer allowed keys than k: the rest are invalid slots
     k = num_prototypes(N, 0.25)
-    index, scores = select_prototypes(torch.nn.functional.normalize(query, dim=-1),
-                                      torch.nn.functional.normalize(key, dim=-1), k, key_mask,
-                                      chunk_size=7)
+    index, scores = select_prototypes(
+        torch.nn.functional.normalize(query, dim=-1),
+        torch.nn.functional.normalize(key, dim=-1),
+        k,
+        key_mask,
+        chunk_size=7)
     valid = torch.isfinite(scores)
     for q in range(Q):
         allowed = set(torch.nonzero(key_mask[q]).squeeze(1).tolist())
@@ -92,8 +95,8 @@ def test_key_mask_blocks_exactly_outside_keys():
             assert len(chosen) == min(k, len(allowed))
     # the aggregate equals a dense softmax restricted to the allowed keys of row 0
     out, _ = prototype_attention(query, key, value, ratio=0.25, key_mask=key_mask)
-    ref = dense_cosine_attention(query[:, :1], key[:, :3], value[:, :3],
-                                 temperature=math.sqrt(H * D))
+    ref = dense_cosine_attention(
+        query[:, :1], key[:, :3], value[:, :3], temperature=math.sqrt(H * D))
     torch.testing.assert_close(out[:, :1], ref)
 
 
@@ -118,17 +121,18 @@ def test_gradients_reach_query_key_value_through_selection():
 
 def test_spot_cross_attention_ratio_one_is_dense_attention_plus_gated_update():
     torch.manual_seed(0)
-    layer = SPOTCrossAttention(embed_dims=12, num_heads=3, topk_ratio=1.0, min_k=1,
-                               chunk_size=5).double()
+    layer = SPOTCrossAttention(
+        embed_dims=12, num_heads=3, topk_ratio=1.0, min_k=1, chunk_size=5).double()
     query, query_pos = torch.randn(2, 4, 12).double(), torch.randn(2, 4, 12).double()
     key, value = torch.randn(9, 12).double(), torch.randn(9, 12).double()
     out = layer.attend_single(query[0], query_pos[0], key, value)
     query_proj = layer.q_proj(query[0] + query_pos[0])
     split = 'n (h d) -> h n d'
-    v_agg = dense_cosine_attention(rearrange(query_proj, split, h=3),
-                                   rearrange(layer.k_proj(key), split, h=3),
-                                   rearrange(layer.v_proj(value), split, h=3),
-                                   temperature=math.sqrt(12))
+    v_agg = dense_cosine_attention(
+        rearrange(query_proj, split, h=3),
+        rearrange(layer.k_proj(key), split, h=3),
+        rearrange(layer.v_proj(value), split, h=3),
+        temperature=math.sqrt(12))
     expected = layer.gated_update(query[0], query_proj, rearrange(v_agg, 'h q d -> q (h d)'))
     torch.testing.assert_close(out, expected)
 

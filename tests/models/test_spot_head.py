@@ -1,10 +1,10 @@
 """SPOT head: training step per cross-attention type, guidance, equivariance, overfitting."""
 import pytest
 import torch
+from mmdet3d.registry import MODELS
 from mmdet3d.structures import Det3DDataSample
 
 import projects.spot_occ  # noqa: F401
-from mmdet3d.registry import MODELS
 from projects.spot_occ.models.layers.mask_pooling import class_presence_per_cell
 from projects.spot_occ.models.utils.sparse_voxels import SparseVoxels
 
@@ -29,12 +29,12 @@ def _voxels(shape, batch, frac, gen, feats_fn=None):
     for b in range(batch):
         cells = torch.randperm(shape[0] * shape[1] * shape[2], generator=gen)
         cells = cells[:max(1, int(frac * cells.numel()))]
-        xyz = torch.stack((cells // (shape[1] * shape[2]), cells // shape[2] % shape[1],
-                           cells % shape[2]), 1)
+        xyz = torch.stack(
+            (cells // (shape[1] * shape[2]), cells // shape[2] % shape[1], cells % shape[2]), 1)
         rows.append(torch.cat((torch.full_like(xyz[:, :1], b), xyz), 1))
     coords = torch.cat(rows).int()
-    feats = (torch.randn(coords.shape[0], C, generator=gen) if feats_fn is None
-             else feats_fn(coords))
+    feats = (
+        torch.randn(coords.shape[0], C, generator=gen) if feats_fn is None else feats_fn(coords))
     return SparseVoxels(coords, feats, shape, batch)
 
 
@@ -45,8 +45,7 @@ def _inputs(batch=2, seed=0):
     samples = []
     for _ in range(batch):
         sample = Det3DDataSample()
-        gt = torch.randint(0, K, [s * FACTOR for s in MASK_SHAPE], generator=gen,
-                           dtype=torch.uint8)
+        gt = torch.randint(0, K, [s * FACTOR for s in MASK_SHAPE], generator=gen, dtype=torch.uint8)
         gt[:2] = 255
         sample.gt_occ = gt
         samples.append(sample)
@@ -54,11 +53,22 @@ def _inputs(batch=2, seed=0):
 
 
 def _head(cross_attn_type='spot', dn=True, **kwargs):
-    cfg = dict(type='SPOTHead', num_classes=K, embed_dims=C, num_queries=5, num_heads=2,
-               num_layers=3, ffn_dims=32, num_pos_feats=8, cross_attn_type=cross_attn_type,
-               topk_ratio=0.3, min_k=2, upsample_factor=FACTOR, chunk_size=7,
-               dn_cfg=dict(type='DNQueryGenerator', num_groups=2) if dn else None,
-               criterion=dict(type='MaskSetCriterion', num_points=24, num_matching_points=24))
+    cfg = dict(
+        type='SPOTHead',
+        num_classes=K,
+        embed_dims=C,
+        num_queries=5,
+        num_heads=2,
+        num_layers=3,
+        ffn_dims=32,
+        num_pos_feats=8,
+        cross_attn_type=cross_attn_type,
+        topk_ratio=0.3,
+        min_k=2,
+        upsample_factor=FACTOR,
+        chunk_size=7,
+        dn_cfg=dict(type='DNQueryGenerator', num_groups=2) if dn else None,
+        criterion=dict(type='MaskSetCriterion', num_points=24, num_matching_points=24))
     cfg.update(kwargs)
     return MODELS.build(cfg)
 
@@ -94,8 +104,10 @@ def test_dn_queries_select_only_inside_their_gt_mask():
 
 
 def test_predict_shapes_and_layer_masks():
-    head = _head('spot', query_guidance='none',
-                 test_cfg=dict(return_layer_masks=False, predict_chunk_size=50)).eval()
+    head = _head(
+        'spot',
+        query_guidance='none',
+        test_cfg=dict(return_layer_masks=False, predict_chunk_size=50)).eval()
     levels, mask_features, samples = _inputs()
     with torch.no_grad():
         _, all_masks, meta = head(levels, mask_features, samples)
@@ -175,8 +187,11 @@ def _miou(pred, gt):
 
 def test_overfits_a_tiny_scene():
     torch.manual_seed(0)
-    head = _head('spot', num_layers=2, num_queries=6,
-                 criterion=dict(type='MaskSetCriterion', num_points=64, num_matching_points=64))
+    head = _head(
+        'spot',
+        num_layers=2,
+        num_queries=6,
+        criterion=dict(type='MaskSetCriterion', num_points=64, num_matching_points=64))
     levels, mask_features, samples = _scene()
     optimizer = torch.optim.AdamW(head.parameters(), lr=2e-3)
     head.eval()

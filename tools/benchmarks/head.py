@@ -39,20 +39,29 @@ from typing import Callable, Dict, List
 import torch
 
 SCALES = dict(
-    nus=dict(levels=[(16, 16, 2), (32, 32, 3), (64, 64, 5)], mask=(128, 128, 10),
-             num_classes=17, factor=4),
-    kitti=dict(levels=[(16, 16, 2), (32, 32, 4), (64, 64, 8)], mask=(128, 128, 16),
-               num_classes=20, factor=2))
-VARIANTS = dict(spot=dict(cross_attn_type='spot', query_guidance='predicted'),
-                spot_unguided=dict(cross_attn_type='spot', query_guidance='none'),
-                masked=dict(cross_attn_type='masked'),
-                dense=dict(cross_attn_type='dense'))
+    nus=dict(
+        levels=[(16, 16, 2), (32, 32, 3), (64, 64, 5)],
+        mask=(128, 128, 10),
+        num_classes=17,
+        factor=4),
+    kitti=dict(
+        levels=[(16, 16, 2), (32, 32, 4), (64, 64, 8)],
+        mask=(128, 128, 16),
+        num_classes=20,
+        factor=2))
+VARIANTS = dict(
+    spot=dict(cross_attn_type='spot', query_guidance='predicted'),
+    spot_unguided=dict(cross_attn_type='spot', query_guidance='none'),
+    masked=dict(cross_attn_type='masked'),
+    dense=dict(cross_attn_type='dense'))
 EMBED_DIMS = 192
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(prog='tools/benchmark.py head', description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog='tools/benchmark.py head',
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument('--dataset', nargs='+', choices=list(SCALES), default=list(SCALES))
     parser.add_argument('--variants', nargs='+', choices=list(VARIANTS), default=list(VARIANTS))
     parser.add_argument('--mode', choices=['inference', 'train'], default='inference')
@@ -60,13 +69,15 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument('--repeats', type=int, default=3)
     parser.add_argument('--warmup', type=int, default=1)
     parser.add_argument('--device', choices=['cpu', 'cuda'], default='cpu')
-    parser.add_argument('--scopes', nargs='+', choices=['decoder', 'predict', 'train_step'],
-                        help='subset of the mode\'s scopes (default: all of them)')
+    parser.add_argument(
+        '--scopes',
+        nargs='+',
+        choices=['decoder', 'predict', 'train_step'],
+        help='subset of the mode\'s scopes (default: all of them)')
     parser.add_argument('--threads', type=int, help='torch intra-op threads (default: torch)')
     parser.add_argument('--dn', action='store_true', help='train mode: enable DN queries')
     parser.add_argument('--json', help='write the results here')
-    parser.add_argument('--worker', nargs=2, metavar=('DATASET', 'VARIANT'),
-                        help=argparse.SUPPRESS)
+    parser.add_argument('--worker', nargs=2, metavar=('DATASET', 'VARIANT'), help=argparse.SUPPRESS)
     return parser.parse_args(argv)
 
 
@@ -74,8 +85,8 @@ def random_voxels(shape, fraction: float, gen: torch.Generator, device):
     from projects.spot_occ.models.utils.sparse_voxels import SparseVoxels
     num_cells = shape[0] * shape[1] * shape[2]
     cells = torch.randperm(num_cells, generator=gen)[:max(1, int(fraction * num_cells))]
-    xyz = torch.stack((cells // (shape[1] * shape[2]), cells // shape[2] % shape[1],
-                       cells % shape[2]), 1)
+    xyz = torch.stack(
+        (cells // (shape[1] * shape[2]), cells // shape[2] % shape[1], cells % shape[2]), 1)
     coords = torch.cat((torch.zeros_like(xyz[:, :1]), xyz), 1).int()
     feats = torch.randn(coords.shape[0], EMBED_DIMS, generator=gen)
     return SparseVoxels(coords.to(device), feats.to(device), shape, 1)
@@ -89,17 +100,21 @@ def build_case(args, dataset: str, variant: str):
     import projects.spot_occ  # noqa: F401
     scale = SCALES[dataset]
     torch.manual_seed(0)
-    head = MODELS.build(dict(
-        type='SPOTHead', num_classes=scale['num_classes'], embed_dims=EMBED_DIMS,
-        upsample_factor=scale['factor'], **VARIANTS[variant],
-        dn_cfg=dict(type='DNQueryGenerator') if args.dn else None)).to(args.device)
+    head = MODELS.build(
+        dict(
+            type='SPOTHead',
+            num_classes=scale['num_classes'],
+            embed_dims=EMBED_DIMS,
+            upsample_factor=scale['factor'],
+            **VARIANTS[variant],
+            dn_cfg=dict(type='DNQueryGenerator') if args.dn else None)).to(args.device)
     gen = torch.Generator().manual_seed(1)
     levels = [random_voxels(s, args.active_fraction, gen, args.device) for s in scale['levels']]
     mask_features = random_voxels(scale['mask'], args.active_fraction, gen, args.device)
     sample = Det3DDataSample()
     gt_shape = [s * scale['factor'] for s in scale['mask']]
-    sample.gt_occ = torch.randint(0, scale['num_classes'], gt_shape, generator=gen,
-                                  dtype=torch.uint8).to(args.device)
+    sample.gt_occ = torch.randint(
+        0, scale['num_classes'], gt_shape, generator=gen, dtype=torch.uint8).to(args.device)
     return head, levels, mask_features, [sample]
 
 
@@ -110,6 +125,7 @@ def scopes(args, head, levels, mask_features, samples) -> Dict[str, Callable[[],
         def train_step():
             sum(head.loss(levels, mask_features, samples).values()).backward()
             head.zero_grad(set_to_none=True)
+
         return dict(train_step=train_step)
     head.eval()
 
@@ -120,6 +136,7 @@ def scopes(args, head, levels, mask_features, samples) -> Dict[str, Callable[[],
     def predict():
         with torch.no_grad():
             head.predict(levels, mask_features, samples)
+
     return dict(decoder=decoder, predict=predict)
 
 
@@ -165,8 +182,8 @@ def measure(fn: Callable[[], None], device: str, repeats: int, warmup: int) -> D
         times.append((time.perf_counter() - start) * 1e3)
         cpu_times.append((time.process_time() - cpu_start) * 1e3)
         peaks.append((peak - base) / 2**20)
-    return dict(median_ms=statistics.median(times), peak_mb=max(peaks),
-                cpu_ms=statistics.median(cpu_times))
+    return dict(
+        median_ms=statistics.median(times), peak_mb=max(peaks), cpu_ms=statistics.median(cpu_times))
 
 
 def run_worker(args) -> None:
@@ -174,16 +191,20 @@ def run_worker(args) -> None:
     if args.threads:
         torch.set_num_threads(args.threads)
     case = build_case(args, dataset, variant)
-    result = {scope: measure(fn, args.device, args.repeats, args.warmup)
-              for scope, fn in select_scopes(args, *case).items()}
+    result = {
+        scope: measure(fn, args.device, args.repeats, args.warmup)
+        for scope, fn in select_scopes(args, *case).items()
+    }
     print('RESULT ' + json.dumps(result))
 
 
 def run_case(args, argv: List[str], dataset: str, variant: str) -> Dict[str, dict]:
     if args.device == 'cuda':
         case = build_case(args, dataset, variant)
-        return {scope: measure(fn, 'cuda', args.repeats, args.warmup)
-                for scope, fn in select_scopes(args, *case).items()}
+        return {
+            scope: measure(fn, 'cuda', args.repeats, args.warmup)
+            for scope, fn in select_scopes(args, *case).items()
+        }
     env = dict(os.environ, MALLOC_MMAP_THRESHOLD_='65536')
     cmd = [sys.executable, '-m', 'tools.benchmarks.head', *argv, '--worker', dataset, variant]
     root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -202,8 +223,7 @@ def report(results: Dict[str, Dict[str, dict]], dataset: str) -> None:
     for variant, by_scope in results.items():
         for scope, res in by_scope.items():
             ref = results.get('masked', {}).get(scope)
-            ratios = ('' if ref is None else
-                      f'{ref["median_ms"] / res["median_ms"]:>15.2f}'
+            ratios = ('' if ref is None else f'{ref["median_ms"] / res["median_ms"]:>15.2f}'
                       f'{ref["cpu_ms"] / max(res["cpu_ms"], 1e-6):>14.2f}'
                       f'{ref["peak_mb"] / max(res["peak_mb"], 1e-6):>14.2f}')
             print(f'{variant:<15}{scope:<12}{res["median_ms"]:>12.1f}{res["cpu_ms"]:>10.1f}'
@@ -224,8 +244,11 @@ def main(argv=None) -> dict:
     for dataset in args.dataset:
         results = {variant: run_case(args, argv, dataset, variant) for variant in args.variants}
         report(results, dataset)
-        flat.update({f'{dataset}/{variant}/{scope}': res
-                     for variant, by_scope in results.items() for scope, res in by_scope.items()})
+        flat.update({
+            f'{dataset}/{variant}/{scope}': res
+            for variant, by_scope in results.items()
+            for scope, res in by_scope.items()
+        })
     if args.json:
         with open(args.json, 'w') as out:
             json.dump(flat, out, indent=2)

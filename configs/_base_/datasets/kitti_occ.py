@@ -19,13 +19,25 @@ depth_range = (2.0, 58.0)  # the LSS depth bins
 
 train_pipeline = [
     dict(type='LoadMultiViewImages', num_cameras=num_cameras),
-    dict(type='ImageAugmentation', final_size=input_size, is_train=True,
-         resize_jitter=(-0.06, 0.11), flip_ratio=0.5, rotate_range=(-5.4, 5.4)),
+    dict(
+        type='ImageAugmentation',
+        final_size=input_size,
+        is_train=True,
+        resize_jitter=(-0.06, 0.11),
+        flip_ratio=0.5,
+        rotate_range=(-5.4, 5.4)),
     dict(type='LoadOccupancyGT', dataset='kitti', grid_size=occ_size),
-    dict(type='BEVAugmentation', point_cloud_range=point_cloud_range, flip_x_ratio=0.5,
-         flip_y_ratio=0.5, flip_z_ratio=0.5),
-    dict(type='LoadDepthFromPoints', num_features=num_point_features,
-         min_depth=depth_range[0], max_depth=depth_range[1]),
+    dict(
+        type='BEVAugmentation',
+        point_cloud_range=point_cloud_range,
+        flip_x_ratio=0.5,
+        flip_y_ratio=0.5,
+        flip_z_ratio=0.5),
+    dict(
+        type='LoadDepthFromPoints',
+        num_features=num_point_features,
+        min_depth=depth_range[0],
+        max_depth=depth_range[1]),
     dict(type='PackOccInputs'),
 ]
 test_pipeline = [
@@ -46,16 +58,21 @@ train_dataloader = dict(
     num_workers=4,
     persistent_workers=True,
     sampler=dict(type='DefaultSampler', shuffle=True),
-    dataset=dict(type=dataset_type, data_root=data_root, split='train',
-                 pipeline=train_pipeline, test_mode=False))
+    dataset=dict(
+        type=dataset_type,
+        data_root=data_root,
+        split='train',
+        pipeline=train_pipeline,
+        test_mode=False))
 val_dataloader = dict(
     batch_size=1,
     num_workers=4,
     persistent_workers=True,
     drop_last=False,
     sampler=dict(type='DefaultSampler', shuffle=False),
-    dataset=dict(type=dataset_type, data_root=data_root, split='val', pipeline=test_pipeline,
-                 test_mode=True))
+    dataset=dict(
+        type=dataset_type, data_root=data_root, split='val', pipeline=test_pipeline,
+        test_mode=True))
 test_dataloader = val_dataloader
 
 val_evaluator = dict(type='OccupancyMetric', num_classes=num_classes, class_names=class_names)

@@ -4,17 +4,16 @@ dataset_type = 'NuScenesOccDataset'
 data_root = 'data/nuscenes/'
 occ_root = 'data/nuScenes-Occupancy'
 class_names = [
-    'empty', 'barrier', 'bicycle', 'bus', 'car', 'construction_vehicle', 'motorcycle',
-    'pedestrian', 'traffic_cone', 'trailer', 'truck', 'driveable_surface', 'other_flat',
-    'sidewalk', 'terrain', 'manmade', 'vegetation'
+    'empty', 'barrier', 'bicycle', 'bus', 'car', 'construction_vehicle', 'motorcycle', 'pedestrian',
+    'traffic_cone', 'trailer', 'truck', 'driveable_surface', 'other_flat', 'sidewalk', 'terrain',
+    'manmade', 'vegetation'
 ]
 num_classes = len(class_names)  # 17, empty included
 point_cloud_range = [-51.2, -51.2, -5.0, 51.2, 51.2, 3.0]
 occ_size = [512, 512, 40]
 voxel_size = 0.2
 camera_order = [
-    'CAM_FRONT', 'CAM_FRONT_RIGHT', 'CAM_FRONT_LEFT', 'CAM_BACK', 'CAM_BACK_LEFT',
-    'CAM_BACK_RIGHT'
+    'CAM_FRONT', 'CAM_FRONT_RIGHT', 'CAM_FRONT_LEFT', 'CAM_BACK', 'CAM_BACK_LEFT', 'CAM_BACK_RIGHT'
 ]
 num_cameras = len(camera_order)
 input_size = (256, 704)  # (H, W) from 900x1600
@@ -23,41 +22,47 @@ depth_range = (2.0, 58.0)  # the LSS depth bins
 
 train_pipeline = [
     dict(type='LoadMultiViewImages', num_cameras=num_cameras),
-    dict(type='ImageAugmentation', final_size=input_size, is_train=True,
-         resize_jitter=(-0.06, 0.11), flip_ratio=0.5, rotate_range=(-5.4, 5.4)),
-    dict(type='LoadOccupancyGT', dataset='nuscenes', grid_size=occ_size,
-         num_classes=num_classes),
+    dict(
+        type='ImageAugmentation',
+        final_size=input_size,
+        is_train=True,
+        resize_jitter=(-0.06, 0.11),
+        flip_ratio=0.5,
+        rotate_range=(-5.4, 5.4)),
+    dict(type='LoadOccupancyGT', dataset='nuscenes', grid_size=occ_size, num_classes=num_classes),
     # 3D (BDA) augmentation is off for nuScenes: bda_matrix stays the identity.
     dict(type='BEVAugmentation', point_cloud_range=point_cloud_range),
-    dict(type='LoadDepthFromPoints', num_features=num_point_features,
-         min_depth=depth_range[0], max_depth=depth_range[1]),
+    dict(
+        type='LoadDepthFromPoints',
+        num_features=num_point_features,
+        min_depth=depth_range[0],
+        max_depth=depth_range[1]),
     dict(type='PackOccInputs'),
 ]
 test_pipeline = [
     dict(type='LoadMultiViewImages', num_cameras=num_cameras),
     dict(type='ImageAugmentation', final_size=input_size, is_train=False),
-    dict(type='LoadOccupancyGT', dataset='nuscenes', grid_size=occ_size,
-         num_classes=num_classes),
+    dict(type='LoadOccupancyGT', dataset='nuscenes', grid_size=occ_size, num_classes=num_classes),
     dict(type='PackOccInputs'),
 ]
 
-_dataset = dict(type=dataset_type, data_root=data_root, occ_root=occ_root,
-                cameras=camera_order)
+_dataset = dict(type=dataset_type, data_root=data_root, occ_root=occ_root, cameras=camera_order)
 train_dataloader = dict(
     batch_size=1,
     num_workers=4,
     persistent_workers=True,
     sampler=dict(type='DefaultSampler', shuffle=True),
-    dataset=dict(_dataset, ann_file='nuscenes_occ_infos_train.pkl', pipeline=train_pipeline,
-                 test_mode=False))
+    dataset=dict(
+        _dataset, ann_file='nuscenes_occ_infos_train.pkl', pipeline=train_pipeline,
+        test_mode=False))
 val_dataloader = dict(
     batch_size=1,
     num_workers=4,
     persistent_workers=True,
     drop_last=False,
     sampler=dict(type='DefaultSampler', shuffle=False),
-    dataset=dict(_dataset, ann_file='nuscenes_occ_infos_val.pkl', pipeline=test_pipeline,
-                 test_mode=True))
+    dataset=dict(
+        _dataset, ann_file='nuscenes_occ_infos_val.pkl', pipeline=test_pipeline, test_mode=True))
 test_dataloader = val_dataloader
 
 val_evaluator = dict(type='OccupancyMetric', num_classes=num_classes, class_names=class_names)

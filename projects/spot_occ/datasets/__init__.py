@@ -14,8 +14,8 @@ __all__ = [
     'NuScenesOccDataset', 'SemanticKittiOccDataset', 'LoadMultiViewImages', 'ImageAugmentation',
     'BEVAugmentation', 'LoadOccupancyGT', 'LoadDepthFromPoints', 'PackOccInputs',
     'load_nuscenes_occupancy', 'write_nuscenes_occupancy', 'load_semantickitti_voxels',
-    'write_semantickitti_prediction', 'read_kitti_calib', 'load_points', 'pack_bits',
-    'unpack_bits', 'majority_vote', 'IGNORE_INDEX', 'NUSCENES_OCC_CLASSES', 'KITTI_OCC_CLASSES',
+    'write_semantickitti_prediction', 'read_kitti_calib', 'load_points', 'pack_bits', 'unpack_bits',
+    'majority_vote', 'IGNORE_INDEX', 'NUSCENES_OCC_CLASSES', 'KITTI_OCC_CLASSES',
     'NUSCENES_CAMERAS', 'KITTI_LEARNING_MAP', 'KITTI_LEARNING_MAP_INV', 'NUSCENES_CLASS_WEIGHTS',
     'KITTI_CLASS_WEIGHTS', 'KITTI_SPLITS'
 ]

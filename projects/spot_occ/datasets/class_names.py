@@ -7,40 +7,93 @@ from typing import Dict, Tuple
 
 IGNORE_INDEX = 255
 
-NUSCENES_OCC_CLASSES: Tuple[str, ...] = (
-    'empty', 'barrier', 'bicycle', 'bus', 'car', 'construction_vehicle', 'motorcycle',
-    'pedestrian', 'traffic_cone', 'trailer', 'truck', 'driveable_surface', 'other_flat',
-    'sidewalk', 'terrain', 'manmade', 'vegetation')
+NUSCENES_OCC_CLASSES: Tuple[str,
+                            ...] = ('empty', 'barrier', 'bicycle', 'bus', 'car',
+                                    'construction_vehicle', 'motorcycle', 'pedestrian',
+                                    'traffic_cone', 'trailer', 'truck', 'driveable_surface',
+                                    'other_flat', 'sidewalk', 'terrain', 'manmade', 'vegetation')
 
 # Cameras of a nuScenes sample, in the order every (N, ...) array of this package uses.
-NUSCENES_CAMERAS: Tuple[str, ...] = ('CAM_FRONT', 'CAM_FRONT_RIGHT', 'CAM_FRONT_LEFT',
-                                     'CAM_BACK', 'CAM_BACK_LEFT', 'CAM_BACK_RIGHT')
+NUSCENES_CAMERAS: Tuple[str, ...] = ('CAM_FRONT', 'CAM_FRONT_RIGHT', 'CAM_FRONT_LEFT', 'CAM_BACK',
+                                     'CAM_BACK_LEFT', 'CAM_BACK_RIGHT')
 
-KITTI_OCC_CLASSES: Tuple[str, ...] = (
-    'empty', 'car', 'bicycle', 'motorcycle', 'truck', 'other-vehicle', 'person', 'bicyclist',
-    'motorcyclist', 'road', 'parking', 'sidewalk', 'other-ground', 'building', 'fence',
-    'vegetation', 'trunk', 'terrain', 'pole', 'traffic-sign')
+KITTI_OCC_CLASSES: Tuple[str,
+                         ...] = ('empty', 'car', 'bicycle', 'motorcycle', 'truck', 'other-vehicle',
+                                 'person', 'bicyclist', 'motorcyclist', 'road', 'parking',
+                                 'sidewalk', 'other-ground', 'building', 'fence', 'vegetation',
+                                 'trunk', 'terrain', 'pole', 'traffic-sign')
 
 # Raw SemanticKITTI ids -> train ids. Raw ids mapping to 0 (except raw 0 itself) are ignored.
 KITTI_LEARNING_MAP: Dict[int, int] = {
-    0: 0, 1: 0, 10: 1, 11: 2, 13: 5, 15: 3, 16: 5, 18: 4, 20: 5, 30: 6, 31: 7, 32: 8, 40: 9,
-    44: 10, 48: 11, 49: 12, 50: 13, 51: 14, 52: 0, 60: 9, 70: 15, 71: 16, 72: 17, 80: 18,
-    81: 19, 99: 0, 252: 1, 253: 7, 254: 6, 255: 8, 256: 5, 257: 5, 258: 4, 259: 5}
+    0: 0,
+    1: 0,
+    10: 1,
+    11: 2,
+    13: 5,
+    15: 3,
+    16: 5,
+    18: 4,
+    20: 5,
+    30: 6,
+    31: 7,
+    32: 8,
+    40: 9,
+    44: 10,
+    48: 11,
+    49: 12,
+    50: 13,
+    51: 14,
+    52: 0,
+    60: 9,
+    70: 15,
+    71: 16,
+    72: 17,
+    80: 18,
+    81: 19,
+    99: 0,
+    252: 1,
+    253: 7,
+    254: 6,
+    255: 8,
+    256: 5,
+    257: 5,
+    258: 4,
+    259: 5
+}
 
 # Train ids -> raw ids, for benchmark submissions.
 KITTI_LEARNING_MAP_INV: Dict[int, int] = {
-    0: 0, 1: 10, 2: 11, 3: 15, 4: 18, 5: 20, 6: 30, 7: 31, 8: 32, 9: 40, 10: 44, 11: 48,
-    12: 49, 13: 50, 14: 51, 15: 70, 16: 71, 17: 72, 18: 80, 19: 81}
+    0: 0,
+    1: 10,
+    2: 11,
+    3: 15,
+    4: 18,
+    5: 20,
+    6: 30,
+    7: 31,
+    8: 32,
+    9: 40,
+    10: 44,
+    11: 48,
+    12: 49,
+    13: 50,
+    14: 51,
+    15: 70,
+    16: 71,
+    17: 72,
+    18: 80,
+    19: 81
+}
 
 # Class-frequency CE weights w_c = (1 / ln f_c) / (1 / ln f_0) of the released code; the last
 # entry is the "no object" class of the mask-classification head.
-NUSCENES_CLASS_WEIGHTS: Tuple[float, ...] = (
-    1.0, 1.2244, 1.6567, 1.2806, 1.1255, 1.3806, 1.5154, 1.3407, 1.4544, 1.2753, 1.1851,
-    1.0037, 1.2308, 1.0875, 1.0874, 1.0342, 1.0549, 0.1)
+NUSCENES_CLASS_WEIGHTS: Tuple[float, ...] = (1.0, 1.2244, 1.6567, 1.2806, 1.1255, 1.3806, 1.5154,
+                                             1.3407, 1.4544, 1.2753, 1.1851, 1.0037, 1.2308, 1.0875,
+                                             1.0874, 1.0342, 1.0549, 0.1)
 
-KITTI_CLASS_WEIGHTS: Tuple[float, ...] = (
-    1.0, 1.3523, 1.9096, 1.9181, 1.6751, 1.6457, 1.7959, 1.7851, 1.8327, 1.2495, 1.463,
-    1.272, 1.5314, 1.2552, 1.3526, 1.1871, 1.5416, 1.2862, 1.6059, 1.7621, 0.1)
+KITTI_CLASS_WEIGHTS: Tuple[float, ...] = (1.0, 1.3523, 1.9096, 1.9181, 1.6751, 1.6457, 1.7959,
+                                          1.7851, 1.8327, 1.2495, 1.463, 1.272, 1.5314, 1.2552,
+                                          1.3526, 1.1871, 1.5416, 1.2862, 1.6059, 1.7621, 0.1)
 
 # SemanticKITTI SSC splits (sequence numbers).
 KITTI_SPLITS: Dict[str, Tuple[str, ...]] = {

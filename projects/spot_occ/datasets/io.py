@@ -106,7 +106,8 @@ def _integer_columns(rows: np.ndarray, path: str) -> np.ndarray:
     return columns.astype(np.int64)
 
 
-def load_nuscenes_occupancy(path: str, grid_size: Sequence[int] = NUSCENES_OCC_SIZE,
+def load_nuscenes_occupancy(path: str,
+                            grid_size: Sequence[int] = NUSCENES_OCC_SIZE,
                             num_classes: int = 17) -> np.ndarray:
     """Read a nuScenes-Occupancy ``.npy`` into a dense grid.
 
@@ -185,7 +186,8 @@ def _read_exact(path: str, dtype: np.dtype, count: int, what: str) -> np.ndarray
     return data
 
 
-def load_semantickitti_voxels(label_path: str, invalid_path: str = None,
+def load_semantickitti_voxels(label_path: str,
+                              invalid_path: str = None,
                               learning_map: Mapping[int, int] = KITTI_LEARNING_MAP,
                               grid_size: Sequence[int] = KITTI_OCC_SIZE) -> np.ndarray:
     """Read SemanticKITTI SSC voxel labels into a dense train-id grid.
@@ -225,9 +227,10 @@ def load_semantickitti_voxels(label_path: str, invalid_path: str = None,
     return labels.reshape(grid_size)
 
 
-def write_semantickitti_prediction(path: str, grid: np.ndarray,
-                                   learning_map_inv: Mapping[int, int] = KITTI_LEARNING_MAP_INV
-                                   ) -> None:
+def write_semantickitti_prediction(path: str,
+                                   grid: np.ndarray,
+                                   learning_map_inv: Mapping[int,
+                                                             int] = KITTI_LEARNING_MAP_INV) -> None:
     """Write a train-id grid as a SemanticKITTI submission ``.label`` (uint16 raw ids).
 
     The file is written to a temporary name and renamed, so a crash never leaves a partial

@@ -32,8 +32,7 @@ def camera_matrices(intrinsic: np.ndarray, rotation: np.ndarray,
     cam2lidar = np.eye(4)
     cam2lidar[:3, :3] = rotation
     cam2lidar[:3, 3] = np.reshape(translation, 3)
-    return dict(cam2img=cam2img, cam2lidar=cam2lidar,
-                lidar2img=cam2img @ np.linalg.inv(cam2lidar))
+    return dict(cam2img=cam2img, cam2lidar=cam2lidar, lidar2img=cam2img @ np.linalg.inv(cam2lidar))
 
 
 @DATASETS.register_module()
@@ -61,9 +60,13 @@ class NuScenesOccDataset(BaseOccDataset):
 
     METAINFO = dict(classes=NUSCENES_OCC_CLASSES)
 
-    def __init__(self, *, ann_file: str, data_root: str = 'data/nuscenes',
+    def __init__(self,
+                 *,
+                 ann_file: str,
+                 data_root: str = 'data/nuscenes',
                  occ_root: str = 'data/nuScenes-Occupancy',
-                 cameras: Sequence[str] = NUSCENES_CAMERAS, with_occ: bool = True,
+                 cameras: Sequence[str] = NUSCENES_CAMERAS,
+                 with_occ: bool = True,
                  **kwargs) -> None:
         self.occ_root = occ_root
         self.cameras = tuple(cameras)
@@ -86,16 +89,24 @@ class NuScenesOccDataset(BaseOccDataset):
             cam_info = info['cams'][cam]
             self._require(cam_info, _CAMERA_KEYS, f'sample {token} camera {cam}')
             img_paths.append(osp.join(self.data_root, cam_info['data_path']))
-            cam_matrices = camera_matrices(np.asarray(cam_info['cam_intrinsic'], np.float64),
-                                           np.asarray(cam_info['sensor2lidar_rotation']),
-                                           np.asarray(cam_info['sensor2lidar_translation']))
+            cam_matrices = camera_matrices(
+                np.asarray(cam_info['cam_intrinsic'], np.float64),
+                np.asarray(cam_info['sensor2lidar_rotation']),
+                np.asarray(cam_info['sensor2lidar_translation']))
             for key, value in cam_matrices.items():
                 matrices[key].append(value)
         occ_path = None
         if self.with_occ:
             occ_path = osp.join(self.occ_root, f'scene_{info["scene_token"]}', 'occupancy',
                                 f'{info["lidar_token"]}.npy')
-        return dict(token=token, img_paths=img_paths, cam_names=list(self.cameras),
-                    lidar_path=osp.join(self.data_root, info['lidar_path']), occ_path=occ_path,
-                    bda_matrix=np.eye(4, dtype=np.float32),
-                    **{key: np.stack(value).astype(np.float32) for key, value in matrices.items()})
+        return dict(
+            token=token,
+            img_paths=img_paths,
+            cam_names=list(self.cameras),
+            lidar_path=osp.join(self.data_root, info['lidar_path']),
+            occ_path=occ_path,
+            bda_matrix=np.eye(4, dtype=np.float32),
+            **{
+                key: np.stack(value).astype(np.float32)
+                for key, value in matrices.items()
+            })

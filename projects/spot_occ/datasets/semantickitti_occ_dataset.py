@@ -27,8 +27,7 @@ def _sequence_frames(data_root: str, sequence: str, with_labels: bool) -> List[s
     return [osp.splitext(osp.basename(path))[0] for path in files]
 
 
-def scan_semantickitti(data_root: str, sequences: Sequence[str],
-                       with_labels: bool) -> List[Dict]:
+def scan_semantickitti(data_root: str, sequences: Sequence[str], with_labels: bool) -> List[Dict]:
     """Index the frames of ``sequences`` that exist on disk.
 
     Args:
@@ -57,11 +56,16 @@ def scan_semantickitti(data_root: str, sequences: Sequence[str],
                 if not osp.isfile(osp.join(data_root, invalid_path)):
                     raise FileNotFoundError(f'{osp.join(data_root, invalid_path)}: missing '
                                             f'the invalid mask of {occ_path}')
-            infos.append(dict(sequence=sequence, frame_id=frame,
-                              img_path=osp.join(seq, 'image_2', f'{frame}.png'),
-                              lidar_path=osp.join(seq, 'velodyne', f'{frame}.bin'),
-                              occ_path=occ_path, occ_invalid_path=invalid_path,
-                              P2=calib['P2'], Tr=calib['Tr']))
+            infos.append(
+                dict(
+                    sequence=sequence,
+                    frame_id=frame,
+                    img_path=osp.join(seq, 'image_2', f'{frame}.png'),
+                    lidar_path=osp.join(seq, 'velodyne', f'{frame}.bin'),
+                    occ_path=occ_path,
+                    occ_invalid_path=invalid_path,
+                    P2=calib['P2'],
+                    Tr=calib['Tr']))
     return infos
 
 
@@ -88,8 +92,12 @@ class SemanticKittiOccDataset(BaseOccDataset):
 
     METAINFO = dict(classes=KITTI_OCC_CLASSES)
 
-    def __init__(self, *, split: str, data_root: str = 'data/semantickitti',
-                 ann_file: str = '', sequences: Optional[Sequence[str]] = None,
+    def __init__(self,
+                 *,
+                 split: str,
+                 data_root: str = 'data/semantickitti',
+                 ann_file: str = '',
+                 sequences: Optional[Sequence[str]] = None,
                  **kwargs) -> None:
         if split not in KITTI_SPLITS:
             raise ValueError(f'SemanticKittiOccDataset: split must be one of '
@@ -107,13 +115,18 @@ class SemanticKittiOccDataset(BaseOccDataset):
     def parse_data_info(self, info: Dict) -> Dict:
         cam2img = np.asarray(info['P2'], dtype=np.float64)
         lidar2cam = np.asarray(info['Tr'], dtype=np.float64)
-        optional = {key: None if info[key] is None else osp.join(self.data_root, info[key])
-                    for key in ('occ_path', 'occ_invalid_path')}
-        return dict(sequence=info['sequence'], frame_id=info['frame_id'],
-                    img_paths=[osp.join(self.data_root, info['img_path'])],
-                    cam_names=['image_2'],
-                    lidar_path=osp.join(self.data_root, info['lidar_path']),
-                    cam2img=cam2img[None].astype(np.float32),
-                    cam2lidar=np.linalg.inv(lidar2cam)[None].astype(np.float32),
-                    lidar2img=(cam2img @ lidar2cam)[None].astype(np.float32),
-                    bda_matrix=np.eye(4, dtype=np.float32), **optional)
+        optional = {
+            key: None if info[key] is None else osp.join(self.data_root, info[key])
+            for key in ('occ_path', 'occ_invalid_path')
+        }
+        return dict(
+            sequence=info['sequence'],
+            frame_id=info['frame_id'],
+            img_paths=[osp.join(self.data_root, info['img_path'])],
+            cam_names=['image_2'],
+            lidar_path=osp.join(self.data_root, info['lidar_path']),
+            cam2img=cam2img[None].astype(np.float32),
+            cam2lidar=np.linalg.inv(lidar2cam)[None].astype(np.float32),
+            lidar2img=(cam2img @ lidar2cam)[None].astype(np.float32),
+            bda_matrix=np.eye(4, dtype=np.float32),
+            **optional)

@@ -2,5 +2,4 @@
 from .nuscenes_occ_converter import convert_openoccupancy_infos, create_nuscenes_occ_infos
 from .semantickitti_converter import create_semantickitti_infos
 
-__all__ = ['create_nuscenes_occ_infos', 'convert_openoccupancy_infos',
-           'create_semantickitti_infos']
+__all__ = ['create_nuscenes_occ_infos', 'convert_openoccupancy_infos', 'create_semantickitti_infos']

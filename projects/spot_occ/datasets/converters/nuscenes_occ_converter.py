@@ -16,8 +16,7 @@ from ..base_occ_dataset import load_info_file
 from ..class_names import NUSCENES_CAMERAS
 
 _TABLES = ('sample', 'sample_data', 'calibrated_sensor', 'sensor', 'ego_pose', 'scene')
-_CAMERA_KEYS = ('data_path', 'cam_intrinsic', 'sensor2lidar_rotation',
-                'sensor2lidar_translation')
+_CAMERA_KEYS = ('data_path', 'cam_intrinsic', 'sensor2lidar_rotation', 'sensor2lidar_translation')
 
 
 def quaternion_to_matrix(quaternion: Sequence[float]) -> np.ndarray:
@@ -56,25 +55,31 @@ def _sensor_record(tables: Dict, sample_data: dict) -> Dict:
     """Calibration and ego pose of one sample_data row, as mmdet3d 0.x info fields."""
     calib = tables['calibrated_sensor'][sample_data['calibrated_sensor_token']]
     pose = tables['ego_pose'][sample_data['ego_pose_token']]
-    return dict(sensor2ego_translation=calib['translation'],
-                sensor2ego_rotation=calib['rotation'],
-                ego2global_translation=pose['translation'], ego2global_rotation=pose['rotation'],
-                timestamp=sample_data['timestamp'], sample_data_token=sample_data['token'],
-                camera_intrinsic=calib.get('camera_intrinsic'))
+    return dict(
+        sensor2ego_translation=calib['translation'],
+        sensor2ego_rotation=calib['rotation'],
+        ego2global_translation=pose['translation'],
+        ego2global_rotation=pose['rotation'],
+        timestamp=sample_data['timestamp'],
+        sample_data_token=sample_data['token'],
+        camera_intrinsic=calib.get('camera_intrinsic'))
 
 
 def _camera_info(record: Dict, lidar_record: Dict, data_path: str, channel: str) -> Dict:
-    cam2global = (pose_matrix(record['ego2global_translation'], record['ego2global_rotation'])
-                  @ pose_matrix(record['sensor2ego_translation'], record['sensor2ego_rotation']))
+    cam2global = (
+        pose_matrix(record['ego2global_translation'], record['ego2global_rotation']) @ pose_matrix(
+            record['sensor2ego_translation'], record['sensor2ego_rotation']))
     lidar2global = (
         pose_matrix(lidar_record['ego2global_translation'], lidar_record['ego2global_rotation'])
-        @ pose_matrix(lidar_record['sensor2ego_translation'],
-                      lidar_record['sensor2ego_rotation']))
+        @ pose_matrix(lidar_record['sensor2ego_translation'], lidar_record['sensor2ego_rotation']))
     cam2lidar = np.linalg.inv(lidar2global) @ cam2global  # (4, 4)
     info = {key: value for key, value in record.items() if key != 'camera_intrinsic'}
-    info.update(data_path=data_path, type=channel,
-                cam_intrinsic=np.asarray(record['camera_intrinsic'], dtype=np.float64),
-                sensor2lidar_rotation=cam2lidar[:3, :3], sensor2lidar_translation=cam2lidar[:3, 3])
+    info.update(
+        data_path=data_path,
+        type=channel,
+        cam_intrinsic=np.asarray(record['camera_intrinsic'], dtype=np.float64),
+        sensor2lidar_rotation=cam2lidar[:3, :3],
+        sensor2lidar_translation=cam2lidar[:3, 3])
     return info
 
 
@@ -84,16 +89,24 @@ def _sample_info(tables: Dict, sample: dict, key_frames: Dict[str, dict]) -> Dic
         raise ValueError(f'nuScenes sample {sample["token"]}: no key frame for {missing}')
     lidar = key_frames['LIDAR_TOP']
     lidar_record = _sensor_record(tables, lidar)
-    cams = {ch: _camera_info(_sensor_record(tables, key_frames[ch]), lidar_record,
-                             key_frames[ch]['filename'], ch) for ch in NUSCENES_CAMERAS}
-    return dict(token=sample['token'], timestamp=sample['timestamp'],
-                scene_token=sample['scene_token'],
-                scene_name=tables['scene'][sample['scene_token']]['name'],
-                lidar_token=lidar['token'], lidar_path=lidar['filename'],
-                lidar2ego_translation=lidar_record['sensor2ego_translation'],
-                lidar2ego_rotation=lidar_record['sensor2ego_rotation'],
-                ego2global_translation=lidar_record['ego2global_translation'],
-                ego2global_rotation=lidar_record['ego2global_rotation'], cams=cams)
+    cams = {
+        ch:
+        _camera_info(
+            _sensor_record(tables, key_frames[ch]), lidar_record, key_frames[ch]['filename'], ch)
+        for ch in NUSCENES_CAMERAS
+    }
+    return dict(
+        token=sample['token'],
+        timestamp=sample['timestamp'],
+        scene_token=sample['scene_token'],
+        scene_name=tables['scene'][sample['scene_token']]['name'],
+        lidar_token=lidar['token'],
+        lidar_path=lidar['filename'],
+        lidar2ego_translation=lidar_record['sensor2ego_translation'],
+        lidar2ego_rotation=lidar_record['sensor2ego_rotation'],
+        ego2global_translation=lidar_record['ego2global_translation'],
+        ego2global_rotation=lidar_record['ego2global_rotation'],
+        cams=cams)
 
 
 def _key_frames_by_sample(tables: Dict) -> Dict[str, Dict[str, dict]]:
@@ -101,8 +114,8 @@ def _key_frames_by_sample(tables: Dict) -> Dict[str, Dict[str, dict]]:
     by_sample = {}
     for row in tables['sample_data'].values():
         if row['is_key_frame']:
-            sensor_token = tables['calibrated_sensor'][row['calibrated_sensor_token']][
-                'sensor_token']
+            sensor_token = tables['calibrated_sensor'][
+                row['calibrated_sensor_token']]['sensor_token']
             channel = tables['sensor'][sensor_token]['channel']
             by_sample.setdefault(row['sample_token'], {})[channel] = row
     return by_sample
@@ -115,7 +128,9 @@ def _dump(infos: List[Dict], path: str, metainfo: Dict) -> str:
     return path
 
 
-def create_nuscenes_occ_infos(root_path: str, occ_path: str, out_dir: str,
+def create_nuscenes_occ_infos(root_path: str,
+                              occ_path: str,
+                              out_dir: str,
                               version: str = 'v1.0-trainval',
                               split_file: Optional[str] = None) -> Dict[str, str]:
     """Build info pkls from the json tables in ``{root_path}/{version}``.
@@ -145,8 +160,9 @@ def create_nuscenes_occ_infos(root_path: str, occ_path: str, out_dir: str,
     infos.sort(key=lambda info: (info['scene_name'], info['timestamp']))
     metainfo = dict(version=version, dataset='nuscenes-occupancy')
     if split_file is None:
-        return {version: _dump(infos, osp.join(out_dir, f'nuscenes_occ_infos_{version}.pkl'),
-                               metainfo)}
+        return {
+            version: _dump(infos, osp.join(out_dir, f'nuscenes_occ_infos_{version}.pkl'), metainfo)
+        }
     with open(split_file) as file:
         splits = json.load(file)
     written = {}
@@ -168,8 +184,10 @@ def relative_to_root(path: str) -> str:
 
 
 def _validate_openoccupancy_info(info: Dict, pkl_path: str, index: int) -> None:
-    missing = [key for key in ('token', 'lidar_path', 'lidar_token', 'scene_token', 'cams')
-               if key not in info]
+    missing = [
+        key for key in ('token', 'lidar_path', 'lidar_token', 'scene_token', 'cams')
+        if key not in info
+    ]
     if missing:
         raise ValueError(f'{pkl_path}: info {index} lacks {missing}')
     for cam in NUSCENES_CAMERAS:
@@ -202,8 +220,10 @@ def convert_openoccupancy_infos(pkl_path: str, occ_path: str, out_dir: str) -> s
         if not osp.isfile(occupancy_file(occ_path, info['scene_token'], info['lidar_token'])):
             continue
         info = dict(info, lidar_path=relative_to_root(info['lidar_path']))
-        info['cams'] = {cam: dict(cam_info, data_path=relative_to_root(cam_info['data_path']))
-                        for cam, cam_info in info['cams'].items()}
+        info['cams'] = {
+            cam: dict(cam_info, data_path=relative_to_root(cam_info['data_path']))
+            for cam, cam_info in info['cams'].items()
+        }
         infos.append(info)
     print(f'dropped {len(raw_infos) - len(infos)} samples without an occupancy file')
     metainfo.update(dataset='nuscenes-occupancy')

@@ -9,9 +9,9 @@ from ..class_names import KITTI_SPLITS
 from ..semantickitti_occ_dataset import scan_semantickitti
 
 
-def create_semantickitti_infos(root_path: str, out_dir: str,
-                               splits: Sequence[str] = ('train', 'val', 'test')
-                               ) -> Dict[str, str]:
+def create_semantickitti_infos(root_path: str,
+                               out_dir: str,
+                               splits: Sequence[str] = ('train', 'val', 'test')) -> Dict[str, str]:
     """Write ``semantickitti_infos_{split}.pkl`` for each split.
 
     Args:
@@ -31,8 +31,8 @@ def create_semantickitti_infos(root_path: str, out_dir: str,
         for sequence in mmengine.track_iter_progress(list(KITTI_SPLITS[split])):
             infos.extend(scan_semantickitti(root_path, [sequence], split != 'test'))
         path = osp.join(out_dir, f'semantickitti_infos_{split}.pkl')
-        mmengine.dump(dict(data_list=infos, metainfo=dict(dataset='semantickitti', split=split)),
-                      path)
+        mmengine.dump(
+            dict(data_list=infos, metainfo=dict(dataset='semantickitti', split=split)), path)
         print(f'{split}: {len(infos)} frames -> {path}')
         written[split] = path
     return written

@@ -14,7 +14,7 @@ from .world import SyntheticScene, generate_scene
 
 __all__ = [
     'Box', 'Camera', 'Cylinder', 'DatasetProfile', 'Ellipsoid', 'GridSpec', 'KITTI_PROFILE',
-    'NUSCENES_PROFILE', 'RayHits', 'SyntheticScene', 'cast_rays', 'generate_scene',
-    'get_profile', 'kitti_cameras', 'nuscenes_cameras', 'pixel_rays', 'render_cameras',
-    'simulate_lidar', 'voxelize'
+    'NUSCENES_PROFILE', 'RayHits', 'SyntheticScene', 'cast_rays', 'generate_scene', 'get_profile',
+    'kitti_cameras', 'nuscenes_cameras', 'pixel_rays', 'render_cameras', 'simulate_lidar',
+    'voxelize'
 ]

@@ -46,22 +46,55 @@ KIND_APPEARANCE: Dict[str, Tuple[Tuple[int, int, int], float]] = {
 KINDS = tuple(KIND_APPEARANCE)
 
 _NUSCENES_KIND_TO_CLASS = {
-    'road': 'driveable_surface', 'parking': 'driveable_surface', 'median': 'other_flat',
-    'sidewalk': 'sidewalk', 'terrain': 'terrain', 'building': 'manmade', 'fence': 'manmade',
-    'vegetation': 'vegetation', 'trunk': 'vegetation', 'pole': 'manmade',
-    'traffic_sign': 'manmade', 'barrier': 'barrier', 'traffic_cone': 'traffic_cone',
-    'car': 'car', 'truck': 'truck', 'bus': 'bus', 'trailer': 'trailer',
-    'construction_vehicle': 'construction_vehicle', 'bicycle': 'bicycle',
-    'motorcycle': 'motorcycle', 'bicyclist': 'bicycle', 'motorcyclist': 'motorcycle',
-    'pedestrian': 'pedestrian'}
+    'road': 'driveable_surface',
+    'parking': 'driveable_surface',
+    'median': 'other_flat',
+    'sidewalk': 'sidewalk',
+    'terrain': 'terrain',
+    'building': 'manmade',
+    'fence': 'manmade',
+    'vegetation': 'vegetation',
+    'trunk': 'vegetation',
+    'pole': 'manmade',
+    'traffic_sign': 'manmade',
+    'barrier': 'barrier',
+    'traffic_cone': 'traffic_cone',
+    'car': 'car',
+    'truck': 'truck',
+    'bus': 'bus',
+    'trailer': 'trailer',
+    'construction_vehicle': 'construction_vehicle',
+    'bicycle': 'bicycle',
+    'motorcycle': 'motorcycle',
+    'bicyclist': 'bicycle',
+    'motorcyclist': 'motorcycle',
+    'pedestrian': 'pedestrian'
+}
 
 _KITTI_KIND_TO_CLASS = {
-    'road': 'road', 'parking': 'parking', 'median': 'other-ground', 'sidewalk': 'sidewalk',
-    'terrain': 'terrain', 'building': 'building', 'fence': 'fence', 'vegetation': 'vegetation',
-    'trunk': 'trunk', 'pole': 'pole', 'traffic_sign': 'traffic-sign', 'barrier': 'fence',
-    'car': 'car', 'truck': 'truck', 'bus': 'other-vehicle', 'trailer': 'other-vehicle',
-    'construction_vehicle': 'other-vehicle', 'bicycle': 'bicycle', 'motorcycle': 'motorcycle',
-    'bicyclist': 'bicyclist', 'motorcyclist': 'motorcyclist', 'pedestrian': 'person'}
+    'road': 'road',
+    'parking': 'parking',
+    'median': 'other-ground',
+    'sidewalk': 'sidewalk',
+    'terrain': 'terrain',
+    'building': 'building',
+    'fence': 'fence',
+    'vegetation': 'vegetation',
+    'trunk': 'trunk',
+    'pole': 'pole',
+    'traffic_sign': 'traffic-sign',
+    'barrier': 'fence',
+    'car': 'car',
+    'truck': 'truck',
+    'bus': 'other-vehicle',
+    'trailer': 'other-vehicle',
+    'construction_vehicle': 'other-vehicle',
+    'bicycle': 'bicycle',
+    'motorcycle': 'motorcycle',
+    'bicyclist': 'bicyclist',
+    'motorcyclist': 'motorcyclist',
+    'pedestrian': 'person'
+}
 
 
 @dataclass(frozen=True)
@@ -129,18 +162,34 @@ class DatasetProfile:
 
 
 NUSCENES_PROFILE = DatasetProfile(
-    name='nuscenes', class_names=NUSCENES_OCC_CLASSES, kind_to_class=_NUSCENES_KIND_TO_CLASS,
-    point_cloud_range=(-51.2, -51.2, -5.0, 51.2, 51.2, 3.0), default_grid_size=(128, 128, 16),
-    default_img_size=(128, 352), ground_z=-1.84, forward_yaw=np.pi / 2,
-    lidar_elevation_deg=(-30.67, 10.67), lidar_num_beams=32, lidar_intensity_scale=255.0,
-    street_s_range=(-40.0, 40.0), aggregate_sweeps=0)
+    name='nuscenes',
+    class_names=NUSCENES_OCC_CLASSES,
+    kind_to_class=_NUSCENES_KIND_TO_CLASS,
+    point_cloud_range=(-51.2, -51.2, -5.0, 51.2, 51.2, 3.0),
+    default_grid_size=(128, 128, 16),
+    default_img_size=(128, 352),
+    ground_z=-1.84,
+    forward_yaw=np.pi / 2,
+    lidar_elevation_deg=(-30.67, 10.67),
+    lidar_num_beams=32,
+    lidar_intensity_scale=255.0,
+    street_s_range=(-40.0, 40.0),
+    aggregate_sweeps=0)
 
 KITTI_PROFILE = DatasetProfile(
-    name='kitti', class_names=KITTI_OCC_CLASSES, kind_to_class=_KITTI_KIND_TO_CLASS,
-    point_cloud_range=(0.0, -25.6, -2.0, 51.2, 25.6, 4.4), default_grid_size=(128, 128, 16),
-    default_img_size=(128, 416), ground_z=-1.73, forward_yaw=0.0,
-    lidar_elevation_deg=(-24.8, 2.0), lidar_num_beams=64, lidar_intensity_scale=1.0,
-    street_s_range=(4.0, 50.0), aggregate_sweeps=8)
+    name='kitti',
+    class_names=KITTI_OCC_CLASSES,
+    kind_to_class=_KITTI_KIND_TO_CLASS,
+    point_cloud_range=(0.0, -25.6, -2.0, 51.2, 25.6, 4.4),
+    default_grid_size=(128, 128, 16),
+    default_img_size=(128, 416),
+    ground_z=-1.73,
+    forward_yaw=0.0,
+    lidar_elevation_deg=(-24.8, 2.0),
+    lidar_num_beams=64,
+    lidar_intensity_scale=1.0,
+    street_s_range=(4.0, 50.0),
+    aggregate_sweeps=8)
 
 PROFILES = {'nuscenes': NUSCENES_PROFILE, 'kitti': KITTI_PROFILE}
 

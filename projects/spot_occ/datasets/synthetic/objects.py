@@ -28,11 +28,17 @@ THING_DIMS: Dict[str, Tuple[Tuple[float, float], ...]] = {
 }
 # kind -> (zone, guaranteed count, extra count range [lo, hi)).
 THING_PLAN = (
-    ('car', 'parking', 1, (4, 10)), ('trailer', 'parking', 1, (0, 1)),
-    ('bus', 'lane', 1, (0, 1)), ('truck', 'lane', 1, (0, 2)), ('car', 'lane', 1, (2, 6)),
-    ('motorcyclist', 'lane', 1, (0, 2)), ('construction_vehicle', 'terrain', 1, (0, 1)),
-    ('motorcycle', 'sidewalk', 1, (0, 2)), ('bicyclist', 'road_edge', 1, (0, 2)),
-    ('bicycle', 'sidewalk', 1, (0, 3)), ('pedestrian', 'sidewalk', 2, (4, 12)),
+    ('car', 'parking', 1, (4, 10)),
+    ('trailer', 'parking', 1, (0, 1)),
+    ('bus', 'lane', 1, (0, 1)),
+    ('truck', 'lane', 1, (0, 2)),
+    ('car', 'lane', 1, (2, 6)),
+    ('motorcyclist', 'lane', 1, (0, 2)),
+    ('construction_vehicle', 'terrain', 1, (0, 1)),
+    ('motorcycle', 'sidewalk', 1, (0, 2)),
+    ('bicyclist', 'road_edge', 1, (0, 2)),
+    ('bicycle', 'sidewalk', 1, (0, 3)),
+    ('pedestrian', 'sidewalk', 2, (4, 12)),
     ('pedestrian', 'crossing', 0, (0, 4)),
 )
 # Zones the crossing road interrupts (the main road's lanes run through it).
@@ -46,12 +52,16 @@ class Placer:
     def __init__(self) -> None:
         self.footprints = [(-3.5, 3.5, -1.5, 1.5)]
 
-    def place(self, s: float, t: float, length: float, width: float,
+    def place(self,
+              s: float,
+              t: float,
+              length: float,
+              width: float,
               margin: Tuple[float, float] = (0.5, 0.1)) -> bool:
         """Claim the footprint centred at (s, t), grown by ``margin`` (along s, along t), if it
         is free; whether it was."""
-        box = (s - length / 2 - margin[0], s + length / 2 + margin[0],
-               t - width / 2 - margin[1], t + width / 2 + margin[1])
+        box = (s - length / 2 - margin[0], s + length / 2 + margin[0], t - width / 2 - margin[1],
+               t + width / 2 + margin[1])
         for f in self.footprints:
             if box[0] < f[1] and box[1] > f[0] and box[2] < f[3] and box[3] > f[2]:
                 return False
@@ -59,8 +69,8 @@ class Placer:
         return True
 
 
-def build_thing(frame: StreetFrame, kind: str, s: float, t: float,
-                dims: Tuple[float, float, float], yaw: float, bottom: float) -> List:
+def build_thing(frame: StreetFrame, kind: str, s: float, t: float, dims: Tuple[float, float, float],
+                yaw: float, bottom: float) -> List:
     """The primitives of one thing of ``kind`` with footprint centre (s, t)."""
     length, width, height = dims
     c, n = np.cos(yaw), np.sin(yaw)
@@ -70,17 +80,21 @@ def build_thing(frame: StreetFrame, kind: str, s: float, t: float,
 
     if kind in ('car', 'truck'):
         low = 0.55 if kind == 'car' else 1.0
-        body = part(0.0, (length, width, height * low)) if kind == 'car' else part(
-            -1.2, (length - 2.4, width, height))
+        body = part(0.0, (length, width,
+                          height * low)) if kind == 'car' else part(-1.2,
+                                                                    (length - 2.4, width, height))
         cab_len = 0.55 * length if kind == 'car' else 2.2
         cab_at = -0.05 * length if kind == 'car' else length / 2 - 1.1
-        cab = part(cab_at, (cab_len, 0.92 * width, height * (1 - low) if kind == 'car'
-                            else 0.85 * height), height * low if kind == 'car' else 0.0)
+        cab = part(cab_at,
+                   (cab_len, 0.92 * width, height * (1 - low) if kind == 'car' else 0.85 * height),
+                   height * low if kind == 'car' else 0.0)
         return [body, cab]
     if kind == 'construction_vehicle':
-        return [part(0.0, (length, width, 0.6 * height)),
-                part(-0.2 * length, (0.35 * length, 0.8 * width, 0.4 * height), 0.6 * height),
-                part(0.5 * length + 1.0, (2.5, 0.5, 0.5), 0.8 * height)]
+        return [
+            part(0.0, (length, width, 0.6 * height)),
+            part(-0.2 * length, (0.35 * length, 0.8 * width, 0.4 * height), 0.6 * height),
+            part(0.5 * length + 1.0, (2.5, 0.5, 0.5), 0.8 * height)
+        ]
     if kind in ('bicyclist', 'motorcyclist'):
         bike = part(0.0, (length, width, 0.55 * height))
         rider = frame.cylinder(kind, s, t, 0.25, 0.5 * height, bottom + 0.5 * height)
@@ -121,15 +135,13 @@ def zone_position(layout: StreetLayout, rng: np.random.Generator, zone: str,
     raise ValueError(f'synthetic/objects.py: no zone {zone!r} in this layout')
 
 
-def place_thing(frame: StreetFrame, layout: StreetLayout, rng: np.random.Generator,
-                placer: Placer, kind: str, zone: str, s_range: Tuple[float, float],
-                required: bool) -> List:
+def place_thing(frame: StreetFrame, layout: StreetLayout, rng: np.random.Generator, placer: Placer,
+                kind: str, zone: str, s_range: Tuple[float, float], required: bool) -> List:
     """Place one thing; a required one that finds no free spot is an error."""
     dims = tuple(rng.uniform(*r) for r in THING_DIMS[kind])
     for _ in range(MAX_TRIES):
         s, t, yaw, bottom = zone_position(layout, rng, zone, s_range, dims[1])
-        if zone in CROSSING_BLOCKS and layout.blocked_by_crossing(s - dims[0] / 2,
-                                                                  s + dims[0] / 2):
+        if zone in CROSSING_BLOCKS and layout.blocked_by_crossing(s - dims[0] / 2, s + dims[0] / 2):
             continue
         if placer.place(s, t, dims[0] if abs(np.sin(yaw)) < 0.5 else dims[1],
                         dims[1] if abs(np.sin(yaw)) < 0.5 else dims[0]):
@@ -141,16 +153,16 @@ def place_thing(frame: StreetFrame, layout: StreetLayout, rng: np.random.Generat
 
 
 def thing_primitives(frame: StreetFrame, layout: StreetLayout, rng: np.random.Generator,
-                     placer: Placer, profile: DatasetProfile,
-                     wide_range: Tuple[float, float]) -> List:
+                     placer: Placer, profile: DatasetProfile, wide_range: Tuple[float,
+                                                                                float]) -> List:
     """All vehicles, riders and pedestrians of the scene: the required ones first."""
     plan = [(kind, zone, required, extra) for kind, zone, required, extra in THING_PLAN
             if profile.allows(kind) and (zone != 'crossing' or layout.crossing_s is not None)]
     prims = []
     for kind, zone, required, _ in plan:
         for _ in range(required):
-            prims += place_thing(frame, layout, rng, placer, kind, zone,
-                                 profile.street_s_range, True)
+            prims += place_thing(frame, layout, rng, placer, kind, zone, profile.street_s_range,
+                                 True)
     for kind, zone, _, extra in plan:
         for _ in range(rng.integers(*extra) if extra[1] > extra[0] else 0):
             prims += place_thing(frame, layout, rng, placer, kind, zone, wide_range, False)
@@ -166,8 +178,7 @@ def sign_and_lights(frame: StreetFrame, layout: StreetLayout, rng: np.random.Gen
         s = rng.uniform(*s_range) - 60.0
         while s < s_range[1] + 40.0:
             if not layout.blocked_by_crossing(s, s) and placer.place(s, t, 0.3, 0.3):
-                prims.append(frame.cylinder('pole', s, t, 0.12, rng.uniform(5.0, 8.0),
-                                            CURB_HEIGHT))
+                prims.append(frame.cylinder('pole', s, t, 0.12, rng.uniform(5.0, 8.0), CURB_HEIGHT))
             s += rng.uniform(20.0, 30.0)
     for i in range(rng.integers(2, 5)):
         for _ in range(MAX_TRIES if i == 0 else 1):  # the first sign is required
@@ -182,8 +193,7 @@ def sign_and_lights(frame: StreetFrame, layout: StreetLayout, rng: np.random.Gen
             continue
         height = rng.uniform(2.2, 2.8)
         prims.append(frame.cylinder('pole', s, t, 0.06, height, CURB_HEIGHT))
-        prims.append(frame.box('traffic_sign', s, t, (0.1, 0.75, 0.7),
-                               CURB_HEIGHT + height, 0.0))
+        prims.append(frame.box('traffic_sign', s, t, (0.1, 0.75, 0.7), CURB_HEIGHT + height, 0.0))
     return prims
 
 
@@ -204,8 +214,8 @@ def barriers_and_fences(frame: StreetFrame, layout: StreetLayout, rng: np.random
     for i in range(count):
         prims.append(frame.box('barrier', s0 + 1.1 + 2.2 * i, t, (2.0, 0.5, 0.9)))
         if profile.allows('traffic_cone'):
-            prims.append(frame.cylinder('traffic_cone', s0 + 1.1 + 2.2 * i,
-                                        t - side * 1.2, 0.2, 0.7))
+            prims.append(
+                frame.cylinder('traffic_cone', s0 + 1.1 + 2.2 * i, t - side * 1.2, 0.2, 0.7))
     for i in range(int(rng.integers(1, 4))):
         side = int(rng.choice(SIDES))
         length = rng.uniform(6.0, 20.0)

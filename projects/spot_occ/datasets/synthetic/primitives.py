@@ -99,8 +99,9 @@ class Box:
         """(P,) bool: points inside, every half extent at least ``min_half`` (3,)."""
         local = points - np.asarray(self.center)
         c, s = np.cos(self.yaw), np.sin(self.yaw)
-        local = np.stack([c * local[:, 0] + s * local[:, 1],
-                          -s * local[:, 0] + c * local[:, 1], local[:, 2]], -1)  # (P, 3)
+        local = np.stack(
+            [c * local[:, 0] + s * local[:, 1], -s * local[:, 0] + c * local[:, 1], local[:, 2]],
+            -1)  # (P, 3)
         # a yawed box needs half extents v/2 * (|cos| + |sin|) to surely contain a centre
         horizontal = max(min_half[0], min_half[1]) * (abs(c) + abs(s))
         pad = np.array([horizontal, horizontal, min_half[2]])
@@ -133,8 +134,8 @@ class Cylinder:
     def bounds(self) -> Tuple[np.ndarray, np.ndarray]:
         x, y = self.center
         r = self.radius
-        return (np.array([x - r, y - r, self.z_range[0]]),
-                np.array([x + r, y + r, self.z_range[1]]))
+        return (np.array([x - r, y - r, self.z_range[0]]), np.array([x + r, y + r,
+                                                                     self.z_range[1]]))
 
     def contains(self, points: np.ndarray, min_half: np.ndarray) -> np.ndarray:
         radius = max(self.radius, np.sqrt(2.0) * max(min_half[0], min_half[1]))

@@ -79,8 +79,12 @@ def _start_state(grid: GridSpec, origins: np.ndarray, dirs: np.ndarray, step: np
     return [rays, flat, t0[rays], face0[rays], *t_next.T, *t_delta.T, *(st * strides).T]
 
 
-def cast_rays(solid: np.ndarray, grid: GridSpec, origins: np.ndarray, dirs: np.ndarray,
-              t_max: float = np.inf, seen: Optional[np.ndarray] = None) -> RayHits:
+def cast_rays(solid: np.ndarray,
+              grid: GridSpec,
+              origins: np.ndarray,
+              dirs: np.ndarray,
+              t_max: float = np.inf,
+              seen: Optional[np.ndarray] = None) -> RayHits:
     """March rays through the grid until the first solid voxel.
 
     Rays walk a flat index into a grid padded with an "outside" border, so leaving the grid is
@@ -104,8 +108,8 @@ def cast_rays(solid: np.ndarray, grid: GridSpec, origins: np.ndarray, dirs: np.n
     origins = np.broadcast_to(np.asarray(origins, np.float64), dirs.shape)
     step = np.sign(dirs).astype(np.int64)  # (R, 3)
     num = dirs.shape[0]
-    hits = RayHits(np.full(num, np.inf), np.full((num, 3), -1, np.int64),
-                   np.full(num, -1, np.int64), step)
+    hits = RayHits(
+        np.full(num, np.inf), np.full((num, 3), -1, np.int64), np.full(num, -1, np.int64), step)
     codes = _padded_codes(solid)
     strides = np.array([codes.shape[1] * codes.shape[2], codes.shape[2], 1])
     state = _start_state(grid, origins, dirs, step, strides, t_max)

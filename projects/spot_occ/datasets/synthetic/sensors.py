@@ -42,8 +42,7 @@ def class_reflectivity(profile: DatasetProfile) -> np.ndarray:
     return table
 
 
-def pixel_rays(lidar2img: np.ndarray, img_size: Tuple[int, int]
-               ) -> Tuple[np.ndarray, np.ndarray]:
+def pixel_rays(lidar2img: np.ndarray, img_size: Tuple[int, int]) -> Tuple[np.ndarray, np.ndarray]:
     """Camera centre (3,) and (H * W, 3) pixel-centre directions whose parameter is depth."""
     height, width = img_size
     m_inv = np.linalg.inv(lidar2img[:3, :3])
@@ -82,10 +81,12 @@ def shade(hits: RayHits, dirs: np.ndarray, labels: np.ndarray,
     return rgb
 
 
-def render_cameras(labels: np.ndarray, grid: GridSpec, lidar2imgs: Sequence[np.ndarray],
-                   img_size: Tuple[int, int], class_colors: np.ndarray,
-                   seen: Optional[np.ndarray] = None
-                   ) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+def render_cameras(labels: np.ndarray,
+                   grid: GridSpec,
+                   lidar2imgs: Sequence[np.ndarray],
+                   img_size: Tuple[int, int],
+                   class_colors: np.ndarray,
+                   seen: Optional[np.ndarray] = None) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Render N cameras of one image size (all rays cast together).
 
     Args:
@@ -124,10 +125,13 @@ def lidar_directions(num_beams: int, elevation_deg: Tuple[float, float],
     return dirs.reshape(-1, 3), ring
 
 
-def simulate_lidar(labels: np.ndarray, grid: GridSpec, profile: DatasetProfile,
-                   num_azimuth: int, rng: np.random.Generator,
-                   seen: Optional[np.ndarray] = None, range_noise: float = 0.01
-                   ) -> np.ndarray:
+def simulate_lidar(labels: np.ndarray,
+                   grid: GridSpec,
+                   profile: DatasetProfile,
+                   num_azimuth: int,
+                   rng: np.random.Generator,
+                   seen: Optional[np.ndarray] = None,
+                   range_noise: float = 0.01) -> np.ndarray:
     """Spin the profile's LiDAR at the lidar origin.
 
     Args:
@@ -143,8 +147,7 @@ def simulate_lidar(labels: np.ndarray, grid: GridSpec, profile: DatasetProfile,
         np.ndarray: (P, 5) float32 ``x, y, z, intensity, ring`` for nuScenes, (P, 4)
         ``x, y, z, intensity`` for KITTI (intensity in [0, 1]).
     """
-    dirs, ring = lidar_directions(profile.lidar_num_beams, profile.lidar_elevation_deg,
-                                  num_azimuth)
+    dirs, ring = lidar_directions(profile.lidar_num_beams, profile.lidar_elevation_deg, num_azimuth)
     hits = cast_rays(solid_mask(labels), grid, np.zeros(3), dirs, seen=seen)
     hit = hits.hit
     ranges = hits.t[hit] + rng.normal(0.0, range_noise, int(hit.sum()))
@@ -153,8 +156,8 @@ def simulate_lidar(labels: np.ndarray, grid: GridSpec, profile: DatasetProfile,
     reflect = class_reflectivity(profile)[labels[vox[:, 0], vox[:, 1], vox[:, 2]]]
     face = np.clip(hits.face[hit], 0, 2)
     cos_incidence = np.abs(dirs[hit][np.arange(face.size), face])
-    intensity = np.clip(reflect * (0.4 + 0.6 * cos_incidence)
-                        + rng.normal(0.0, 0.02, face.size), 0.0, 1.0)
+    intensity = np.clip(reflect * (0.4 + 0.6 * cos_incidence) + rng.normal(0.0, 0.02, face.size),
+                        0.0, 1.0)
     columns = [xyz, intensity[:, None] * profile.lidar_intensity_scale]
     if profile.name == 'nuscenes':
         columns.append(ring[hit, None])

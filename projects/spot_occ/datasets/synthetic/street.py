@@ -38,14 +38,25 @@ class StreetFrame:
         c, n = np.cos(self.yaw), np.sin(self.yaw)
         return float(c * s - n * t), float(n * s + c * t)
 
-    def box(self, kind: str, s: float, t: float, size: Tuple[float, float, float],
-            bottom: float = 0.0, yaw: float = 0.0, shell: Optional[float] = None) -> Box:
+    def box(self,
+            kind: str,
+            s: float,
+            t: float,
+            size: Tuple[float, float, float],
+            bottom: float = 0.0,
+            yaw: float = 0.0,
+            shell: Optional[float] = None) -> Box:
         """A box centred at (s, t), standing ``bottom`` m above the road, yaw relative to +s."""
         x, y = self.xy(s, t)
         z = self.ground_z + bottom + size[2] / 2
         return Box(kind, (x, y, z), tuple(size), self.yaw + yaw, shell)
 
-    def cylinder(self, kind: str, s: float, t: float, radius: float, height: float,
+    def cylinder(self,
+                 kind: str,
+                 s: float,
+                 t: float,
+                 radius: float,
+                 height: float,
                  bottom: float = 0.0) -> Cylinder:
         z0 = self.ground_z + bottom
         return Cylinder(kind, self.xy(s, t), (z0, z0 + height), radius)
@@ -116,8 +127,7 @@ class StreetLayout:
         return interval is not None and s0 < interval[1] and s1 > interval[0]
 
 
-def sample_layout(rng: np.random.Generator, crossing_s_range: Tuple[float, float]
-                  ) -> StreetLayout:
+def sample_layout(rng: np.random.Generator, crossing_s_range: Tuple[float, float]) -> StreetLayout:
     """Random across-street geometry with the ego on the main road."""
     road_width = rng.uniform(7.0, 12.0)
     has_crossing = rng.random() < 0.75
@@ -194,9 +204,8 @@ def traffic_island(layout: StreetLayout, frame: StreetFrame, rng: np.random.Gene
     raise RuntimeError(f'synthetic/street.py: no room for a traffic island in s {s_range}')
 
 
-def building_row(layout: StreetLayout, frame: StreetFrame, rng: np.random.Generator,
-                 side: int, line: float, max_depth: float
-                 ) -> Tuple[List[Box], List[Tuple[float, float, int]]]:
+def building_row(layout: StreetLayout, frame: StreetFrame, rng: np.random.Generator, side: int,
+                 line: float, max_depth: float) -> Tuple[List[Box], List[Tuple[float, float, int]]]:
     """Hollow buildings whose fronts stand on the line ``t = line``; also the gaps between."""
     prims, gaps = [], []
     s = -STREET_HALF_LENGTH
@@ -211,8 +220,7 @@ def building_row(layout: StreetLayout, frame: StreetFrame, rng: np.random.Genera
             continue
         depth = rng.uniform(8.0, max_depth)
         size = (length, depth, rng.uniform(4.0, 18.0))
-        prims.append(frame.box('building', (s0 + s1) / 2, line + side * depth / 2, size,
-                               shell=0.5))
+        prims.append(frame.box('building', (s0 + s1) / 2, line + side * depth / 2, size, shell=0.5))
     return prims, gaps
 
 
@@ -231,15 +239,20 @@ def building_primitives(layout: StreetLayout, frame: StreetFrame, rng: np.random
     return prims, gaps
 
 
-def tree(frame: StreetFrame, rng: np.random.Generator, s: float, t: float,
+def tree(frame: StreetFrame,
+         rng: np.random.Generator,
+         s: float,
+         t: float,
          bottom: float = 0.0) -> List:
     """A trunk cylinder and an ellipsoidal crown on top of it."""
     trunk_height = rng.uniform(2.0, 4.0)
     crown = rng.uniform(1.5, 3.0)
     crown_z = rng.uniform(1.2, 2.5)
-    return [frame.cylinder('trunk', s, t, rng.uniform(0.15, 0.3), trunk_height, bottom),
-            frame.ellipsoid('vegetation', s, t, (crown, crown, crown_z),
-                            bottom + trunk_height + 0.7 * crown_z)]
+    return [
+        frame.cylinder('trunk', s, t, rng.uniform(0.15, 0.3), trunk_height, bottom),
+        frame.ellipsoid('vegetation', s, t, (crown, crown, crown_z),
+                        bottom + trunk_height + 0.7 * crown_z)
+    ]
 
 
 def vegetation_primitives(layout: StreetLayout, frame: StreetFrame, rng: np.random.Generator,
@@ -257,8 +270,10 @@ def vegetation_primitives(layout: StreetLayout, frame: StreetFrame, rng: np.rand
             s = rng.uniform(-STREET_HALF_LENGTH, STREET_HALF_LENGTH)
             offset = rng.uniform(0.3, 1.0) * layout.terrain_width[SIDES.index(side)]
             r = rng.uniform(0.6, 1.5)
-            prims.append(frame.ellipsoid('vegetation', s, layout.sidewalk_end(side)
-                                         + side * offset, (r, r, r * 0.7), r * 0.4))
+            prims.append(
+                frame.ellipsoid('vegetation', s,
+                                layout.sidewalk_end(side) + side * offset, (r, r, r * 0.7),
+                                r * 0.4))
     for s0, s1, side in gaps:
         t = layout.building_line(side) + side * rng.uniform(3.0, 8.0)
         prims += tree(frame, rng, (s0 + s1) / 2, t)

@@ -71,8 +71,8 @@ def hash_int(text: str) -> int:
     return value
 
 
-def street_primitives(rng: np.random.Generator, profile: DatasetProfile
-                      ) -> Tuple[List, StreetFrame]:
+def street_primitives(rng: np.random.Generator,
+                      profile: DatasetProfile) -> Tuple[List, StreetFrame]:
     """All primitives of one street in paint order (ground first, people last), and its frame."""
     frame = StreetFrame(profile.forward_yaw + rng.uniform(-0.15, 0.15), profile.ground_z)
     s_range = profile.street_s_range
@@ -90,8 +90,8 @@ def street_primitives(rng: np.random.Generator, profile: DatasetProfile
     return prims, frame
 
 
-def aggregate_seen(labels: np.ndarray, grid: GridSpec, profile: DatasetProfile,
-                   frame: StreetFrame, num_azimuth: int, seen: np.ndarray) -> None:
+def aggregate_seen(labels: np.ndarray, grid: GridSpec, profile: DatasetProfile, frame: StreetFrame,
+                   num_azimuth: int, seen: np.ndarray) -> None:
     """Mark the voxels seen by ``profile.aggregate_sweeps`` LiDAR sweeps along the street.
 
     The sweeps stand at the sensor height every few metres ahead of the ego (s = 0 .. 50 m)
@@ -99,16 +99,14 @@ def aggregate_seen(labels: np.ndarray, grid: GridSpec, profile: DatasetProfile,
     """
     if profile.aggregate_sweeps == 0:
         return
-    dirs, _ = lidar_directions(profile.lidar_num_beams, profile.lidar_elevation_deg,
-                               num_azimuth)
+    dirs, _ = lidar_directions(profile.lidar_num_beams, profile.lidar_elevation_deg, num_azimuth)
     poses = [[*frame.xy(s, 0.0), 0.0]
              for s in np.linspace(0.0, 50.0, profile.aggregate_sweeps + 1)[1:]]
     origins = np.repeat(np.asarray(poses), dirs.shape[0], axis=0)  # (sweeps * R, 3)
     cast_rays(solid_mask(labels), grid, origins, np.tile(dirs, (len(poses), 1)), seen=seen)
 
 
-def add_label_noise(labels: np.ndarray, rng: np.random.Generator,
-                    fraction: float) -> np.ndarray:
+def add_label_noise(labels: np.ndarray, rng: np.random.Generator, fraction: float) -> np.ndarray:
     """Mark ``fraction`` of the occupied voxels, and as many free voxels touching them, 255.
 
     Real nuScenes-Occupancy holds noise voxels (label 0 on disk) on and around surfaces.
@@ -124,9 +122,12 @@ def add_label_noise(labels: np.ndarray, rng: np.random.Generator,
     return out
 
 
-def generate_scene(seed: int, index: int = 0, dataset: str = 'nuscenes',
+def generate_scene(seed: int,
+                   index: int = 0,
+                   dataset: str = 'nuscenes',
                    grid_size: Optional[Tuple[int, int, int]] = None,
-                   img_size: Optional[Tuple[int, int]] = None, num_azimuth: int = 1024,
+                   img_size: Optional[Tuple[int, int]] = None,
+                   num_azimuth: int = 1024,
                    noise_fraction: float = 0.002) -> SyntheticScene:
     """Generate one scene.
 
@@ -156,13 +157,22 @@ def generate_scene(seed: int, index: int = 0, dataset: str = 'nuscenes',
         cameras, lidar2ego = kitti_cameras(img_size), np.eye(4)
     seen = np.zeros(labels.size, bool)
     colors = profile.class_colors()
-    images, depths, _ = render_cameras(clean, grid, [cam.lidar2img for cam in cameras],
-                                       img_size, colors, seen)
+    images, depths, _ = render_cameras(clean, grid, [cam.lidar2img for cam in cameras], img_size,
+                                       colors, seen)
     points = simulate_lidar(clean, grid, profile, num_azimuth, rng, seen)
     aggregate_seen(clean, grid, profile, frame, num_azimuth // 4, seen)
     if not solid_mask(clean).any():
         raise RuntimeError('synthetic/world.py: generated an empty scene')
     return SyntheticScene(
-        profile=profile, grid=grid, labels=labels, clean_labels=clean,
-        seen=seen.reshape(grid.shape), cameras=cameras, images=images, depths=depths,
-        points=points, lidar2ego=lidar2ego, seed=seed, index=index)
+        profile=profile,
+        grid=grid,
+        labels=labels,
+        clean_labels=clean,
+        seen=seen.reshape(grid.shape),
+        cameras=cameras,
+        images=images,
+        depths=depths,
+        points=points,
+        lidar2ego=lidar2ego,
+        seed=seed,
+        index=index)

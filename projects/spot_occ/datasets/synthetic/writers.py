@@ -83,25 +83,35 @@ def write_nuscenes_scene(scene: SyntheticScene, data_root: str, timestamp: int) 
                  f'{lidar_token}.npy'), scene.labels)
     lidar_path = osp.join('samples', 'LIDAR_TOP', f'synthetic__LIDAR_TOP__{timestamp}.pcd.bin')
     write_points(osp.join(data_root, lidar_path), scene.points)
-    identity = dict(ego2global_translation=[0.0, 0.0, 0.0],
-                    ego2global_rotation=[1.0, 0.0, 0.0, 0.0])
+    identity = dict(
+        ego2global_translation=[0.0, 0.0, 0.0], ego2global_rotation=[1.0, 0.0, 0.0, 0.0])
     cams = {}
     for cam, image in zip(scene.cameras, scene.images):
         data_path = osp.join('samples', cam.name, f'synthetic__{cam.name}__{timestamp}.jpg')
         write_rgb(osp.join(data_root, data_path), image)
         cam2ego = scene.lidar2ego @ cam.cam2lidar
         cams[cam.name] = dict(
-            data_path=data_path, type=cam.name, sample_data_token=sub_token(token, cam.name),
-            timestamp=timestamp, cam_intrinsic=cam.cam2img[:3, :3].copy(),
+            data_path=data_path,
+            type=cam.name,
+            sample_data_token=sub_token(token, cam.name),
+            timestamp=timestamp,
+            cam_intrinsic=cam.cam2img[:3, :3].copy(),
             sensor2lidar_rotation=cam.cam2lidar[:3, :3].copy(),
             sensor2lidar_translation=cam.cam2lidar[:3, 3].copy(),
             sensor2ego_rotation=quaternion_wxyz(cam2ego),
-            sensor2ego_translation=cam2ego[:3, 3].tolist(), **identity)
+            sensor2ego_translation=cam2ego[:3, 3].tolist(),
+            **identity)
     return dict(
-        token=token, lidar_path=lidar_path, lidar_token=lidar_token, scene_token=scene_token,
-        timestamp=timestamp, sweeps=[], cams=cams,
+        token=token,
+        lidar_path=lidar_path,
+        lidar_token=lidar_token,
+        scene_token=scene_token,
+        timestamp=timestamp,
+        sweeps=[],
+        cams=cams,
         lidar2ego_translation=scene.lidar2ego[:3, 3].tolist(),
-        lidar2ego_rotation=quaternion_wxyz(scene.lidar2ego), **identity)
+        lidar2ego_rotation=quaternion_wxyz(scene.lidar2ego),
+        **identity)
 
 
 def write_nuscenes_infos(path: str, infos: List[Dict], metadata: Dict) -> None:
@@ -116,8 +126,10 @@ def write_kitti_calib(path: str, img_size) -> None:
 
     A sequence has one calibration: an existing different file is an error.
     """
-    lines = [f'{key}: ' + ' '.join(f'{v:.12e}' for v in mat.reshape(-1))
-             for key, mat in kitti_projections(img_size).items()]
+    lines = [
+        f'{key}: ' + ' '.join(f'{v:.12e}' for v in mat.reshape(-1))
+        for key, mat in kitti_projections(img_size).items()
+    ]
     text = '\n'.join(lines) + '\n'
     if osp.isfile(path):
         with open(path) as file:
@@ -139,8 +151,7 @@ def lidar_input_occupancy(scene: SyntheticScene) -> np.ndarray:
     return occupancy
 
 
-def write_kitti_scene(scene: SyntheticScene, data_root: str, sequence: str,
-                      frame_id: str) -> None:
+def write_kitti_scene(scene: SyntheticScene, data_root: str, sequence: str, frame_id: str) -> None:
     """Write one SemanticKITTI frame (and the sequence's calib.txt).
 
     Invalid voxels are the ones no camera / LiDAR ray (aggregated sweeps included) entered.

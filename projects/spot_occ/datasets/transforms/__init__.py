@@ -6,5 +6,7 @@ from .load_multi_view_images import LoadMultiViewImages
 from .load_occupancy_gt import LoadOccupancyGT
 from .pack_occ_inputs import PackOccInputs
 
-__all__ = ['LoadMultiViewImages', 'ImageAugmentation', 'BEVAugmentation', 'LoadOccupancyGT',
-           'LoadDepthFromPoints', 'PackOccInputs']
+__all__ = [
+    'LoadMultiViewImages', 'ImageAugmentation', 'BEVAugmentation', 'LoadOccupancyGT',
+    'LoadDepthFromPoints', 'PackOccInputs'
+]

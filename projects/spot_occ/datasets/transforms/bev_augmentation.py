@@ -26,8 +26,12 @@ class BEVAugmentation(BaseTransform):
         flip_z_ratio (float): probability of a flip along z. Defaults to 0.
     """
 
-    def __init__(self, *, point_cloud_range: Sequence[float], flip_x_ratio: float = 0.,
-                 flip_y_ratio: float = 0., flip_z_ratio: float = 0.) -> None:
+    def __init__(self,
+                 *,
+                 point_cloud_range: Sequence[float],
+                 flip_x_ratio: float = 0.,
+                 flip_y_ratio: float = 0.,
+                 flip_z_ratio: float = 0.) -> None:
         if len(point_cloud_range) != 6:
             raise ValueError(f'BEVAugmentation: point_cloud_range needs 6 values, got '
                              f'{point_cloud_range}')

@@ -27,8 +27,7 @@ def resize_matrix(src_hw: Tuple[int, int], dst_hw: Tuple[int, int]) -> np.ndarra
     ``cv2.resize`` aligns pixel areas: ``u' = s * (u + 0.5) - 0.5`` with ``s = W' / W``.
     """
     scale_y, scale_x = dst_hw[0] / src_hw[0], dst_hw[1] / src_hw[1]
-    return np.array([[scale_x, 0., 0.5 * scale_x - 0.5],
-                     [0., scale_y, 0.5 * scale_y - 0.5],
+    return np.array([[scale_x, 0., 0.5 * scale_x - 0.5], [0., scale_y, 0.5 * scale_y - 0.5],
                      [0., 0., 1.]])
 
 
@@ -85,11 +84,15 @@ def augment_image(img: np.ndarray, resized_hw: Tuple[int, int], post_map: np.nda
     src_h, src_w = img.shape[:2]
     if (src_h, src_w) != tuple(resized_hw):
         shrink = resized_hw[0] * resized_hw[1] < src_h * src_w
-        img = cv2.resize(img, (resized_hw[1], resized_hw[0]),
-                         interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
-    return cv2.warpAffine(img, post_map[:2].astype(np.float64), (final_hw[1], final_hw[0]),
-                          flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
-                          borderValue=(0, 0, 0))
+        img = cv2.resize(
+            img, (resized_hw[1], resized_hw[0]),
+            interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+    return cv2.warpAffine(
+        img,
+        post_map[:2].astype(np.float64), (final_hw[1], final_hw[0]),
+        flags=cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_CONSTANT,
+        borderValue=(0, 0, 0))
 
 
 def flip_bda_matrix(flips: Sequence[bool], point_cloud_range: Sequence[float]) -> np.ndarray:
@@ -151,15 +154,16 @@ def pixels_to_lidar(uvd: np.ndarray, lidar2img: np.ndarray, img_aug_matrix: np.n
     """
     uvd1 = np.concatenate([uvd, np.ones((len(uvd), 1))], axis=1)  # (P, 4)
     orig = uvd1 @ np.linalg.inv(img_aug_matrix).T  # (P, 4): [u0, v0, d, 1]
-    scaled = np.stack([orig[:, 0] * orig[:, 2], orig[:, 1] * orig[:, 2], orig[:, 2],
-                       np.ones(len(orig))], axis=1)
+    scaled = np.stack(
+        [orig[:, 0] * orig[:, 2], orig[:, 1] * orig[:, 2], orig[:, 2],
+         np.ones(len(orig))], axis=1)
     lidar = scaled @ np.linalg.inv(lidar2img).T @ bda_matrix.T
     return lidar[:, :3]
 
 
-def depth_map_from_points(points: np.ndarray, lidar2img: np.ndarray,
-                          img_aug_matrix: np.ndarray, img_hw: Tuple[int, int],
-                          min_depth: float, max_depth: float) -> np.ndarray:
+def depth_map_from_points(points: np.ndarray, lidar2img: np.ndarray, img_aug_matrix: np.ndarray,
+                          img_hw: Tuple[int,
+                                        int], min_depth: float, max_depth: float) -> np.ndarray:
     """Sparse metric depth image of the points seen by one augmented camera.
 
     Each point goes to the pixel nearest to its projection; where several points land on one

@@ -35,8 +35,12 @@ class ImageAugmentation(BaseTransform):
             Defaults to (-5.4, 5.4).
     """
 
-    def __init__(self, *, final_size: Tuple[int, int], is_train: bool,
-                 resize_jitter: Tuple[float, float] = (-0.06, 0.11), flip_ratio: float = 0.5,
+    def __init__(self,
+                 *,
+                 final_size: Tuple[int, int],
+                 is_train: bool,
+                 resize_jitter: Tuple[float, float] = (-0.06, 0.11),
+                 flip_ratio: float = 0.5,
                  rotate_range: Tuple[float, float] = (-5.4, 5.4)) -> None:
         self.final_size = tuple(int(s) for s in final_size)
         self.is_train = is_train

@@ -27,7 +27,10 @@ class LoadDepthFromPoints(BaseTransform):
         max_depth (float): keep depths below this (metres). Defaults to 60.0.
     """
 
-    def __init__(self, *, num_features: int, min_depth: float = 1.0,
+    def __init__(self,
+                 *,
+                 num_features: int,
+                 min_depth: float = 1.0,
                  max_depth: float = 60.0) -> None:
         if not 0 <= min_depth < max_depth:
             raise ValueError(f'LoadDepthFromPoints: need 0 <= min_depth < max_depth, got '
@@ -39,10 +42,9 @@ class LoadDepthFromPoints(BaseTransform):
     def transform(self, results: Dict) -> Dict:
         points = load_points(results['lidar_path'], self.num_features)  # (P, F)
         depth_maps = [
-            depth_map_from_points(points, lidar2img, aug_matrix, image.shape[:2],
-                                  self.min_depth, self.max_depth)
-            for image, lidar2img, aug_matrix in zip(results['img'], results['lidar2img'],
-                                                    results['img_aug_matrix'])
+            depth_map_from_points(points, lidar2img, aug_matrix, image.shape[:2], self.min_depth,
+                                  self.max_depth) for image, lidar2img, aug_matrix in
+            zip(results['img'], results['lidar2img'], results['img_aug_matrix'])
         ]
         results['gt_depth'] = np.stack(depth_maps)  # (N, H, W) float32
         return results

@@ -31,8 +31,11 @@ class LoadOccupancyGT(BaseTransform):
         num_classes (int): classes including empty (nuScenes label check). Defaults to 17.
     """
 
-    def __init__(self, *, dataset: Optional[str] = None,
-                 grid_size: Optional[Sequence[int]] = None, num_classes: int = 17) -> None:
+    def __init__(self,
+                 *,
+                 dataset: Optional[str] = None,
+                 grid_size: Optional[Sequence[int]] = None,
+                 num_classes: int = 17) -> None:
         if dataset is not None and dataset not in _GRID_SIZES:
             raise ValueError(f'LoadOccupancyGT: dataset must be one of {list(_GRID_SIZES)} or '
                              f'None, got {dataset!r}')
@@ -63,8 +66,8 @@ class LoadOccupancyGT(BaseTransform):
         if dataset == 'nuscenes':
             grid = load_nuscenes_occupancy(path, grid_size, num_classes=self.num_classes)
         else:
-            grid = load_semantickitti_voxels(path, results.get('occ_invalid_path'),
-                                             grid_size=grid_size)
+            grid = load_semantickitti_voxels(
+                path, results.get('occ_invalid_path'), grid_size=grid_size)
         results['gt_occ'] = grid
         return results
 

@@ -20,10 +20,9 @@ from dataclasses import dataclass
 from typing import List, Optional, Tuple
 
 import torch
+from mmdet3d.registry import MODELS
 from mmengine.model import BaseModule
 from torch import nn
-
-from mmdet3d.registry import MODELS
 
 GUIDANCE_MODES = ('all', 'first')
 
@@ -76,9 +75,15 @@ class DNQueryGenerator(BaseModule):
         init_cfg (dict, optional): Defaults to None.
     """
 
-    def __init__(self, *, num_classes: int, embed_dims: int = 192, num_groups: int = 1,
-                 label_noise_prob: float = 0.2, feature_noise_std: float = 0.1,
-                 guidance: str = 'all', init_cfg: Optional[dict] = None) -> None:
+    def __init__(self,
+                 *,
+                 num_classes: int,
+                 embed_dims: int = 192,
+                 num_groups: int = 1,
+                 label_noise_prob: float = 0.2,
+                 feature_noise_std: float = 0.1,
+                 guidance: str = 'all',
+                 init_cfg: Optional[dict] = None) -> None:
         super().__init__(init_cfg=init_cfg)
         if guidance not in GUIDANCE_MODES:
             raise ValueError(f'dn_query_generator.py: guidance must be one of {GUIDANCE_MODES}, '
@@ -99,7 +104,9 @@ class DNQueryGenerator(BaseModule):
 
     def _meta(self, gt_labels: List[torch.Tensor], device: torch.device) -> DNMeta:
         max_gt = max(int(labels.numel()) for labels in gt_labels)
-        gt_index = torch.full((len(gt_labels), self.num_groups * max_gt), -1, dtype=torch.long,
+        gt_index = torch.full((len(gt_labels), self.num_groups * max_gt),
+                              -1,
+                              dtype=torch.long,
                               device=device)
         labels = gt_index.clone()
         for b, sample_labels in enumerate(gt_labels):

@@ -17,11 +17,11 @@ where needed: the last set, plus every set when guidance needs it (``query_guida
 from typing import Dict, List, Optional, Sequence, Tuple
 
 import torch
+from mmdet3d.registry import MODELS
 from mmdet.models.layers.transformer import MLP
 from mmengine.model import BaseModule
 from torch import nn
 
-from mmdet3d.registry import MODELS
 from ..layers.level_memory import LevelMemory, MaskFeatureGrid
 from ..layers.mask_pooling import class_presence_per_cell, level_cell_index, pool_masks_to_level
 from ..layers.semantic_inference import semantic_from_sparse_masks
@@ -67,15 +67,29 @@ class SPOTHead(BaseModule):
         init_cfg (dict, optional): Defaults to None.
     """
 
-    def __init__(self, *, num_classes: int, embed_dims: int = 192, num_queries: int = 100,
-                 num_heads: int = 6, num_layers: int = 9, num_levels: int = 3,
-                 ffn_dims: int = 1536, dropout: float = 0.0, num_pos_feats: int = 64,
-                 cross_attn_type: str = 'spot', topk_ratio: float = 0.08, min_k: int = 10,
-                 softmax_scale: str = 'embed_dims', chunk_size: Optional[int] = 8192,
-                 query_guidance: Optional[str] = None, upsample_factor: int = 4,
-                 dn_cfg: Optional[dict] = None, dn_loss_layers: str = 'all',
+    def __init__(self,
+                 *,
+                 num_classes: int,
+                 embed_dims: int = 192,
+                 num_queries: int = 100,
+                 num_heads: int = 6,
+                 num_layers: int = 9,
+                 num_levels: int = 3,
+                 ffn_dims: int = 1536,
+                 dropout: float = 0.0,
+                 num_pos_feats: int = 64,
+                 cross_attn_type: str = 'spot',
+                 topk_ratio: float = 0.08,
+                 min_k: int = 10,
+                 softmax_scale: str = 'embed_dims',
+                 chunk_size: Optional[int] = 8192,
+                 query_guidance: Optional[str] = None,
+                 upsample_factor: int = 4,
+                 dn_cfg: Optional[dict] = None,
+                 dn_loss_layers: str = 'all',
                  criterion: dict = dict(type='MaskSetCriterion'),
-                 train_cfg: Optional[dict] = None, test_cfg: Optional[dict] = None,
+                 train_cfg: Optional[dict] = None,
+                 test_cfg: Optional[dict] = None,
                  init_cfg: Optional[dict] = None) -> None:
         super().__init__(init_cfg=init_cfg)
         self._check_args(cross_attn_type, query_guidance, dn_loss_layers, train_cfg, test_cfg)
@@ -87,19 +101,34 @@ class SPOTHead(BaseModule):
         self.upsample_factor = upsample_factor
         self.query_guidance = query_guidance or DEFAULT_GUIDANCE[cross_attn_type]
         self.dn_loss_layers = dn_loss_layers
-        self.test_cfg = dict(dict(return_layer_masks=False, predict_chunk_size=32768),
-                             **(test_cfg or {}))
+        self.test_cfg = dict(
+            dict(return_layer_masks=False, predict_chunk_size=32768), **(test_cfg or {}))
         if cross_attn_type == 'spot':
-            cross_attn = dict(type='SPOTCrossAttention', embed_dims=embed_dims,
-                              num_heads=num_heads, topk_ratio=topk_ratio, min_k=min_k,
-                              softmax_scale=softmax_scale, chunk_size=chunk_size, dropout=dropout)
+            cross_attn = dict(
+                type='SPOTCrossAttention',
+                embed_dims=embed_dims,
+                num_heads=num_heads,
+                topk_ratio=topk_ratio,
+                min_k=min_k,
+                softmax_scale=softmax_scale,
+                chunk_size=chunk_size,
+                dropout=dropout)
         else:
-            cross_attn = dict(type='MaskedCrossAttention', embed_dims=embed_dims,
-                              num_heads=num_heads, num_pos_feats=num_pos_feats, dropout=dropout)
+            cross_attn = dict(
+                type='MaskedCrossAttention',
+                embed_dims=embed_dims,
+                num_heads=num_heads,
+                num_pos_feats=num_pos_feats,
+                dropout=dropout)
         self.layers = nn.ModuleList(
-            MODELS.build(dict(type='SPOTDecoderLayer', cross_attn=cross_attn,
-                              embed_dims=embed_dims, num_heads=num_heads, ffn_dims=ffn_dims,
-                              dropout=dropout)) for _ in range(num_layers))
+            MODELS.build(
+                dict(
+                    type='SPOTDecoderLayer',
+                    cross_attn=cross_attn,
+                    embed_dims=embed_dims,
+                    num_heads=num_heads,
+                    ffn_dims=ffn_dims,
+                    dropout=dropout)) for _ in range(num_layers))
         self.query_feat = nn.Embedding(num_queries, embed_dims)
         self.query_embed = nn.Embedding(num_queries, embed_dims)
         self.level_embed = nn.Embedding(num_levels, embed_dims)
@@ -108,15 +137,15 @@ class SPOTHead(BaseModule):
         self.mask_embed = MLP(embed_dims, embed_dims, embed_dims, 3)
         self.dn_generator = None if dn_cfg is None else MODELS.build(
             dict(dn_cfg, num_classes=num_classes, embed_dims=embed_dims))
-        self.criterion = MODELS.build(dict(criterion, num_classes=num_classes,
-                                           upsample_factor=upsample_factor))
+        self.criterion = MODELS.build(
+            dict(criterion, num_classes=num_classes, upsample_factor=upsample_factor))
 
     @staticmethod
     def _check_args(cross_attn_type, query_guidance, dn_loss_layers, train_cfg, test_cfg):
         if cross_attn_type not in CROSS_ATTN_TYPES:
             raise ValueError(f'spot_head.py: cross_attn_type must be one of {CROSS_ATTN_TYPES}, '
                              f'got {cross_attn_type!r}')
-        allowed = {'spot': ('predicted', 'none'), 'masked': ('predicted',), 'dense': ('none',)}
+        allowed = {'spot': ('predicted', 'none'), 'masked': ('predicted', ), 'dense': ('none', )}
         if query_guidance is not None and query_guidance not in allowed[cross_attn_type]:
             raise ValueError(f'spot_head.py: query_guidance={query_guidance!r} is not valid for '
                              f'cross_attn_type={cross_attn_type!r}; use one of '
@@ -140,9 +169,10 @@ class SPOTHead(BaseModule):
             if voxels.num_channels != self.query_feat.embedding_dim:
                 raise ValueError(f'spot_head.py: input features have {voxels.num_channels} '
                                  f'channels, embed_dims is {self.query_feat.embedding_dim}')
-        memories = [LevelMemory.from_voxels(voxels, self.level_embed.weight[i],
-                                            self.num_pos_feats)
-                    for i, voxels in enumerate(levels)]
+        memories = [
+            LevelMemory.from_voxels(voxels, self.level_embed.weight[i], self.num_pos_feats)
+            for i, voxels in enumerate(levels)
+        ]
         return memories, MaskFeatureGrid.from_voxels(mask_features)
 
     def _predict_set(self, query: torch.Tensor, grid: MaskFeatureGrid,
@@ -153,8 +183,10 @@ class SPOTHead(BaseModule):
         if not with_masks:
             return cls_scores, None
         embed = self.mask_embed(query)  # (B, L, C)
-        masks = [torch.einsum('qc,vc->qv', embed[b], grid.feats[grid.rows(b)])
-                 for b in range(query.shape[0])]
+        masks = [
+            torch.einsum('qc,vc->qv', embed[b], grid.feats[grid.rows(b)])
+            for b in range(query.shape[0])
+        ]
         return cls_scores, masks
 
     def _pooled_predictions(self, masks: List[torch.Tensor], grid: MaskFeatureGrid,
@@ -163,14 +195,16 @@ class SPOTHead(BaseModule):
         cells = level_cell_index(grid.coords, grid.spatial_shape, memory.spatial_shape)
         return torch.stack([
             pool_masks_to_level(mask.detach() >= 0, cells[grid.rows(b)], memory.num_cells)
-            for b, mask in enumerate(masks)])
+            for b, mask in enumerate(masks)
+        ])
 
     def _key_mask(self, layer_index: int, masks: Optional[List[torch.Tensor]],
                   grid: MaskFeatureGrid, memory: LevelMemory,
                   dn_guide: Optional[torch.Tensor]) -> Optional[torch.Tensor]:
         """(B, L, G) bool cross-attention mask of one layer, or None (all allowed)."""
-        predicted = (self._pooled_predictions(masks, grid, memory)
-                     if self.query_guidance == 'predicted' else None)
+        predicted = (
+            self._pooled_predictions(masks, grid, memory)
+            if self.query_guidance == 'predicted' else None)
         if dn_guide is None or not self.dn_generator.guides_layer(layer_index):
             return predicted
         num_dn = dn_guide.shape[1]
@@ -186,16 +220,20 @@ class SPOTHead(BaseModule):
         gts = [sample.gt_occ.to(memories[0].feats.device) for sample in batch_data_samples]
         labels = [gt_object_labels(gt, self.num_classes) for gt in gts]
         queries, attn_mask, meta = self.dn_generator(labels, self.num_queries, self.num_heads)
-        guides = [self.dn_generator.guidance_masks(
-            [class_presence_per_cell(gt, lab, memory.spatial_shape)
-             for gt, lab in zip(gts, labels)], meta) for memory in memories]
+        guides = [
+            self.dn_generator.guidance_masks([
+                class_presence_per_cell(gt, lab, memory.spatial_shape)
+                for gt, lab in zip(gts, labels)
+            ], meta) for memory in memories
+        ]
         return queries, attn_mask, meta, guides
 
     def _needed_sets(self) -> List[bool]:
         """Which of the S prediction sets need mask logits in this mode."""
         num_sets = len(self.layers) + 1
-        every = (self.training or self.query_guidance == 'predicted'
-                 or self.test_cfg['return_layer_masks'])
+        every = (
+            self.training or self.query_guidance == 'predicted'
+            or self.test_cfg['return_layer_masks'])
         return [every or i == num_sets - 1 for i in range(num_sets)]
 
     def _decode(self, memories: List[LevelMemory], grid: MaskFeatureGrid,
@@ -223,7 +261,9 @@ class SPOTHead(BaseModule):
             all_masks.append(masks)
         return all_cls, all_masks, meta
 
-    def forward(self, levels: Sequence[SparseVoxels], mask_features: SparseVoxels,
+    def forward(self,
+                levels: Sequence[SparseVoxels],
+                mask_features: SparseVoxels,
                 batch_data_samples=None) -> Predictions:
         """Decode.
 
@@ -256,19 +296,22 @@ class SPOTHead(BaseModule):
         Keys: ``loss_cls`` / ``loss_mask`` / ``loss_dice`` for the last set, ``d{i}.`` prefixed
         for set i (d0 = before the first layer), ``dn_`` prefixed for DN.
         """
-        targets = [self.criterion.build_targets(sample.gt_occ.to(grid.feats.device),
-                                                grid.coords[grid.rows(b)], grid.spatial_shape)
-                   for b, sample in enumerate(batch_data_samples)]
+        targets = [
+            self.criterion.build_targets(
+                sample.gt_occ.to(grid.feats.device), grid.coords[grid.rows(b)], grid.spatial_shape)
+            for b, sample in enumerate(batch_data_samples)
+        ]
         num_dn = 0 if meta is None else meta.num_queries
         losses = {}
         for i, (cls_scores, masks) in enumerate(zip(all_cls, all_masks)):
             prefix = '' if i == len(all_cls) - 1 else f'd{i}.'
-            matched = self.criterion(cls_scores[:, num_dn:], [m[num_dn:] for m in masks],
-                                     targets)
+            matched = self.criterion(cls_scores[:, num_dn:], [m[num_dn:] for m in masks], targets)
             losses.update({prefix + k: v for k, v in matched.items()})
             if meta is not None and (self.dn_loss_layers == 'all' or i == 0):
-                losses.update({prefix + 'dn_' + k: v for k, v in self._dn_losses(
-                    cls_scores, masks, meta, targets).items()})
+                losses.update({
+                    prefix + 'dn_' + k: v
+                    for k, v in self._dn_losses(cls_scores, masks, meta, targets).items()
+                })
         return losses
 
     def _dn_losses(self, cls_scores, masks, meta: DNMeta, targets) -> Dict[str, torch.Tensor]:
@@ -293,9 +336,11 @@ class SPOTHead(BaseModule):
         all_cls, all_masks, _ = self._decode(memories, grid, batch_data_samples)
         results = []
         for b in range(grid.batch_size):
-            results.append(semantic_from_sparse_masks(
-                all_cls[-1][b], all_masks[-1][b], grid.coords[grid.rows(b)], grid.spatial_shape,
-                self.upsample_factor, self.test_cfg['predict_chunk_size']))
+            results.append(
+                semantic_from_sparse_masks(all_cls[-1][b], all_masks[-1][b],
+                                           grid.coords[grid.rows(b)], grid.spatial_shape,
+                                           self.upsample_factor,
+                                           self.test_cfg['predict_chunk_size']))
             if self.test_cfg['return_layer_masks']:
                 batch_data_samples[b].layer_masks = torch.stack(
                     [masks[b] >= 0 for masks in all_masks])

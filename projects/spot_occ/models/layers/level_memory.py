@@ -72,8 +72,8 @@ class LevelMemory:
         if pos.shape[1] != feats.shape[1]:
             raise ValueError(f'level_memory.py: 3 * num_pos_feats = {pos.shape[1]} must equal '
                              f'the feature channels {feats.shape[1]}')
-        return cls(feats + level_embed, pos.to(feats.dtype), coords, offsets,
-                   voxels.spatial_shape, level_embed)
+        return cls(feats + level_embed, pos.to(feats.dtype), coords, offsets, voxels.spatial_shape,
+                   level_embed)
 
     @property
     def batch_size(self) -> int:
@@ -94,10 +94,10 @@ class LevelMemory:
 
     def batch_index(self) -> torch.Tensor:
         """(V,) long sample index of every row."""
-        counts = torch.tensor([self.offsets[b + 1] - self.offsets[b]
-                               for b in range(self.batch_size)], device=self.feats.device)
-        return torch.repeat_interleave(torch.arange(self.batch_size, device=counts.device),
-                                       counts)
+        counts = torch.tensor(
+            [self.offsets[b + 1] - self.offsets[b] for b in range(self.batch_size)],
+            device=self.feats.device)
+        return torch.repeat_interleave(torch.arange(self.batch_size, device=counts.device), counts)
 
 
 @dataclass

@@ -5,9 +5,9 @@ Glossary: B batch, Q queries, G = X * Y * Z cells of the level's dense grid, C c
 from typing import Optional
 
 import torch
+from mmdet3d.registry import MODELS
 from torch import nn
 
-from mmdet3d.registry import MODELS
 from .level_memory import LevelMemory
 from .position_encoding import grid_coords, sine_position_encoding_3d
 from .prototype_attention import unblock_empty_rows
@@ -40,16 +40,22 @@ class MaskedCrossAttention(nn.Module):
         dropout (float): dropout on attention weights and output. Defaults to 0.0.
     """
 
-    def __init__(self, *, embed_dims: int = 192, num_heads: int = 6, num_pos_feats: int = 64,
+    def __init__(self,
+                 *,
+                 embed_dims: int = 192,
+                 num_heads: int = 6,
+                 num_pos_feats: int = 64,
                  dropout: float = 0.0) -> None:
         super().__init__()
         self.num_heads = num_heads
         self.num_pos_feats = num_pos_feats
-        self.attn = nn.MultiheadAttention(embed_dims, num_heads, dropout=dropout,
-                                          batch_first=True)
+        self.attn = nn.MultiheadAttention(embed_dims, num_heads, dropout=dropout, batch_first=True)
         self.dropout = nn.Dropout(dropout)
 
-    def forward(self, query: torch.Tensor, query_pos: torch.Tensor, memory: LevelMemory,
+    def forward(self,
+                query: torch.Tensor,
+                query_pos: torch.Tensor,
+                memory: LevelMemory,
                 key_mask: Optional[torch.Tensor] = None) -> torch.Tensor:
         """Attend.
 
@@ -63,12 +69,17 @@ class MaskedCrossAttention(nn.Module):
             torch.Tensor: (B, Q, C).
         """
         value = densify_memory(memory)  # (B, G, C)
-        pos = sine_position_encoding_3d(grid_coords(memory.spatial_shape, value.device),
-                                        memory.spatial_shape, self.num_pos_feats)  # (G, C)
+        pos = sine_position_encoding_3d(
+            grid_coords(memory.spatial_shape, value.device), memory.spatial_shape,
+            self.num_pos_feats)  # (G, C)
         attn_mask = None
         if key_mask is not None:
             blocked = ~unblock_empty_rows(key_mask)  # (B, Q, G)
             attn_mask = blocked.repeat_interleave(self.num_heads, dim=0)  # (B * H, Q, G)
-        out, _ = self.attn(query + query_pos, value + pos.to(value.dtype), value,
-                           attn_mask=attn_mask, need_weights=False)
+        out, _ = self.attn(
+            query + query_pos,
+            value + pos.to(value.dtype),
+            value,
+            attn_mask=attn_mask,
+            need_weights=False)
         return query + self.dropout(out)

@@ -34,7 +34,7 @@ def sine_position_encoding_3d(coords: torch.Tensor,
     sizes = coords.new_tensor(list(spatial_shape), dtype=torch.float32)  # (3,)
     normed = (coords.float() + 0.5) / sizes * (2 * math.pi)  # (V, 3)
     dim_t = torch.arange(num_feats, dtype=torch.float32, device=coords.device)
-    dim_t = temperature ** (2 * torch.div(dim_t, 2, rounding_mode='floor') / num_feats)  # (F,)
+    dim_t = temperature**(2 * torch.div(dim_t, 2, rounding_mode='floor') / num_feats)  # (F,)
     phase = normed[:, :, None] / dim_t  # (V, 3, F)
     enc = torch.stack((phase[..., 0::2].sin(), phase[..., 1::2].cos()), dim=3)  # (V, 3, F/2, 2)
     return enc.flatten(1)  # (V, 3 * F)

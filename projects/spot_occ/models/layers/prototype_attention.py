@@ -84,7 +84,9 @@ def gather_heads(tensor: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
     return flat.view(*index.shape, dims)
 
 
-def aggregate_prototypes(alpha: torch.Tensor, value: torch.Tensor, index: torch.Tensor,
+def aggregate_prototypes(alpha: torch.Tensor,
+                         value: torch.Tensor,
+                         index: torch.Tensor,
                          query_chunk: Optional[int] = None) -> torch.Tensor:
     """``v_agg[h, q] = sum_j alpha[h, q, j] * value[h, index[h, q, j]]``, (H, Q, D).
 
@@ -92,9 +94,11 @@ def aggregate_prototypes(alpha: torch.Tensor, value: torch.Tensor, index: torch.
     gather; use it only without autograd (the gathers would be kept for backward anyway).
     """
     step = alpha.shape[1] if query_chunk is None else max(1, int(query_chunk))
-    parts = [torch.einsum('hqk,hqkd->hqd', alpha[:, start:start + step],
-                          gather_heads(value, index[:, start:start + step]))
-             for start in range(0, alpha.shape[1], step)]
+    parts = [
+        torch.einsum('hqk,hqkd->hqd', alpha[:, start:start + step],
+                     gather_heads(value, index[:, start:start + step]))
+        for start in range(0, alpha.shape[1], step)
+    ]
     return parts[0] if len(parts) == 1 else torch.cat(parts, dim=1)
 
 

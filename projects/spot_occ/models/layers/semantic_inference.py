@@ -31,8 +31,7 @@ def _dense_rows(mask_logits: torch.Tensor, coords: torch.Tensor, x_low: int, x_h
     logits[:, flat] = mask_logits[:, keep]
     activity = mask_logits.new_zeros(num_rows * size_y * size_z)
     activity[flat] = 1.0
-    return (logits.view(-1, num_rows, size_y, size_z),
-            activity.view(num_rows, size_y, size_z))
+    return (logits.view(-1, num_rows, size_y, size_z), activity.view(num_rows, size_y, size_z))
 
 
 def _upsample_slab(grid: torch.Tensor, x_out: torch.Tensor, x_low: int, size_x: int,
@@ -42,8 +41,11 @@ def _upsample_slab(grid: torch.Tensor, x_out: torch.Tensor, x_low: int, size_x: 
     upper = upper.to(grid.dtype)[None, :, None, None]
     mixed = torch.lerp(grid[:, low - x_low], grid[:, high - x_low], upper)  # (R, s, Y, Z)
     rows, slab = mixed.shape[:2]
-    mixed = F.interpolate(mixed.reshape(1, rows * slab, *mixed.shape[2:]),
-                          scale_factor=factor, mode='bilinear', align_corners=False)
+    mixed = F.interpolate(
+        mixed.reshape(1, rows * slab, *mixed.shape[2:]),
+        scale_factor=factor,
+        mode='bilinear',
+        align_corners=False)
     return mixed.view(rows, slab, *mixed.shape[2:])
 
 

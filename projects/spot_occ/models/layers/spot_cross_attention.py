@@ -8,9 +8,9 @@ from typing import Optional
 
 import torch
 from einops import rearrange
+from mmdet3d.registry import MODELS
 from torch import nn
 
-from mmdet3d.registry import MODELS
 from .level_memory import LevelMemory
 from .prototype_attention import prototype_attention
 
@@ -70,8 +70,9 @@ class SPOTCrossAttention(nn.Module):
 
     @staticmethod
     def _ffn(embed_dims: int) -> nn.Sequential:
-        return nn.Sequential(nn.Linear(embed_dims, embed_dims), nn.ReLU(inplace=True),
-                             nn.Linear(embed_dims, embed_dims))
+        return nn.Sequential(
+            nn.Linear(embed_dims, embed_dims), nn.ReLU(inplace=True),
+            nn.Linear(embed_dims, embed_dims))
 
     def gated_update(self, query: torch.Tensor, query_proj: torch.Tensor,
                      v_agg: torch.Tensor) -> torch.Tensor:
@@ -80,7 +81,10 @@ class SPOTCrossAttention(nn.Module):
         out = self.ffn2(self.gate_scale * self.norm(interaction) + v_agg)
         return query + self.dropout(out)
 
-    def attend_single(self, query: torch.Tensor, query_pos: torch.Tensor, key: torch.Tensor,
+    def attend_single(self,
+                      query: torch.Tensor,
+                      query_pos: torch.Tensor,
+                      key: torch.Tensor,
                       value: torch.Tensor,
                       key_mask: Optional[torch.Tensor] = None) -> torch.Tensor:
         """One sample.
@@ -103,11 +107,17 @@ class SPOTCrossAttention(nn.Module):
             rearrange(query_proj, split, h=self.num_heads),
             rearrange(self.k_proj(key), split, h=self.num_heads),
             rearrange(self.v_proj(value), split, h=self.num_heads),
-            ratio=self.topk_ratio, min_k=self.min_k, temperature=self.temperature,
-            key_mask=key_mask, chunk_size=self.chunk_size)  # (H, Q, D)
+            ratio=self.topk_ratio,
+            min_k=self.min_k,
+            temperature=self.temperature,
+            key_mask=key_mask,
+            chunk_size=self.chunk_size)  # (H, Q, D)
         return self.gated_update(query, query_proj, rearrange(v_agg, 'h q d -> q (h d)'))
 
-    def forward(self, query: torch.Tensor, query_pos: torch.Tensor, memory: LevelMemory,
+    def forward(self,
+                query: torch.Tensor,
+                query_pos: torch.Tensor,
+                memory: LevelMemory,
                 key_mask: Optional[torch.Tensor] = None) -> torch.Tensor:
         """Batch loop (samples have different numbers of active voxels).
 
@@ -127,6 +137,6 @@ class SPOTCrossAttention(nn.Module):
             rows = memory.rows(b)
             mask_b = None if key_mask is None else key_mask[b][:, cell_index[rows]]  # (Q, N)
             feats = memory.feats[rows]
-            outputs.append(self.attend_single(query[b], query_pos[b], feats + memory.pos[rows],
-                                              feats, mask_b))
+            outputs.append(
+                self.attend_single(query[b], query_pos[b], feats + memory.pos[rows], feats, mask_b))
         return torch.stack(outputs)

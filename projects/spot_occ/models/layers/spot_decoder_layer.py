@@ -6,9 +6,9 @@ from typing import Optional
 
 import torch
 from mmcv.cnn.bricks.transformer import FFN
+from mmdet3d.registry import MODELS
 from torch import nn
 
-from mmdet3d.registry import MODELS
 from .level_memory import LevelMemory
 
 
@@ -26,14 +26,23 @@ class SPOTDecoderLayer(nn.Module):
         dropout (float): dropout in self-attention and FFN. Defaults to 0.0.
     """
 
-    def __init__(self, *, cross_attn: dict, embed_dims: int = 192, num_heads: int = 6,
-                 ffn_dims: int = 1536, dropout: float = 0.0) -> None:
+    def __init__(self,
+                 *,
+                 cross_attn: dict,
+                 embed_dims: int = 192,
+                 num_heads: int = 6,
+                 ffn_dims: int = 1536,
+                 dropout: float = 0.0) -> None:
         super().__init__()
         self.cross_attn = MODELS.build(cross_attn)
-        self.self_attn = nn.MultiheadAttention(embed_dims, num_heads, dropout=dropout,
-                                               batch_first=True)
-        self.ffn = FFN(embed_dims=embed_dims, feedforward_channels=ffn_dims, num_fcs=2,
-                       ffn_drop=dropout, add_identity=True)
+        self.self_attn = nn.MultiheadAttention(
+            embed_dims, num_heads, dropout=dropout, batch_first=True)
+        self.ffn = FFN(
+            embed_dims=embed_dims,
+            feedforward_channels=ffn_dims,
+            num_fcs=2,
+            ffn_drop=dropout,
+            add_identity=True)
         self.norms = nn.ModuleList(nn.LayerNorm(embed_dims) for _ in range(3))
         self.dropout = nn.Dropout(dropout)
 
@@ -58,7 +67,6 @@ class SPOTDecoderLayer(nn.Module):
         """
         query = self.norms[0](self.cross_attn(query, query_pos, memory, key_mask))
         q_k = query + query_pos
-        attended, _ = self.self_attn(q_k, q_k, query, attn_mask=self_attn_mask,
-                                     need_weights=False)
+        attended, _ = self.self_attn(q_k, q_k, query, attn_mask=self_attn_mask, need_weights=False)
         query = self.norms[1](query + self.dropout(attended))
         return self.norms[2](self.ffn(query))

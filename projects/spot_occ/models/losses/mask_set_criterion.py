@@ -19,11 +19,11 @@ from dataclasses import dataclass
 from typing import Dict, List, Optional, Sequence, Tuple
 
 import torch
+from mmdet3d.registry import MODELS, TASK_UTILS
+from mmdet.utils import reduce_mean
 from mmengine.structures import InstanceData
 from torch import nn
 
-from mmdet.utils import reduce_mean
-from mmdet3d.registry import MODELS, TASK_UTILS
 from ..layers.sparse_trilinear import dense_index_grid, interpolate_sparse, trilinear_corners
 from .point_sampling import class_point_weights, gt_voxels_to_grid_points, sample_valid_voxels
 
@@ -78,22 +78,38 @@ class MaskSetCriterion(nn.Module):
         assigner (dict): Hungarian assigner with match costs.
     """
 
-    def __init__(self, *, num_classes: int, upsample_factor: int, num_points: int = 50176,
-                 oversample_ratio: float = 3.0, importance_sample_ratio: float = 0.75,
-                 num_matching_points: int = 50176,
-                 class_frequencies: Optional[Sequence[float]] = None,
-                 min_activity: float = 0.5, inactive_logit: float = -20.0,
-                 loss_cls: dict = dict(type='mmdet.CrossEntropyLoss', use_sigmoid=False,
-                                       loss_weight=2.0, reduction='mean'),
-                 loss_mask: dict = dict(type='mmdet.CrossEntropyLoss', use_sigmoid=True,
-                                        loss_weight=5.0, reduction='mean'),
-                 loss_dice: dict = dict(type='mmdet.DiceLoss', use_sigmoid=True, activate=True,
-                                        naive_dice=True, eps=1.0, loss_weight=5.0,
-                                        reduction='mean'),
-                 assigner: dict = dict(type='mmdet.HungarianAssigner', match_costs=[
-                     dict(type='mmdet.ClassificationCost', weight=2.0),
-                     dict(type='mmdet.CrossEntropyLossCost', use_sigmoid=True, weight=5.0),
-                     dict(type='mmdet.DiceCost', pred_act=True, eps=1.0, weight=5.0)])) -> None:
+    def __init__(
+        self,
+        *,
+        num_classes: int,
+        upsample_factor: int,
+        num_points: int = 50176,
+        oversample_ratio: float = 3.0,
+        importance_sample_ratio: float = 0.75,
+        num_matching_points: int = 50176,
+        class_frequencies: Optional[Sequence[float]] = None,
+        min_activity: float = 0.5,
+        inactive_logit: float = -20.0,
+        loss_cls: dict = dict(
+            type='mmdet.CrossEntropyLoss', use_sigmoid=False, loss_weight=2.0, reduction='mean'),
+        loss_mask: dict = dict(
+            type='mmdet.CrossEntropyLoss', use_sigmoid=True, loss_weight=5.0, reduction='mean'),
+        loss_dice: dict = dict(
+            type='mmdet.DiceLoss',
+            use_sigmoid=True,
+            activate=True,
+            naive_dice=True,
+            eps=1.0,
+            loss_weight=5.0,
+            reduction='mean'),
+        assigner: dict = dict(
+            type='mmdet.HungarianAssigner',
+            match_costs=[
+                dict(type='mmdet.ClassificationCost', weight=2.0),
+                dict(type='mmdet.CrossEntropyLossCost', use_sigmoid=True, weight=5.0),
+                dict(type='mmdet.DiceCost', pred_act=True, eps=1.0, weight=5.0)
+            ])
+    ) -> None:
         super().__init__()
         self.num_classes = num_classes
         self.upsample_factor = upsample_factor
@@ -101,8 +117,8 @@ class MaskSetCriterion(nn.Module):
         self.num_uncertain = int(importance_sample_ratio * num_points)
         self.num_candidates = max(int(oversample_ratio * num_points), self.num_uncertain)
         self.num_matching_points = num_matching_points
-        self.point_weights = (None if class_frequencies is None
-                              else class_point_weights(class_frequencies))
+        self.point_weights = (None if class_frequencies is None else
+                              class_point_weights(class_frequencies))
         self.min_activity = min_activity
         self.inactive_logit = inactive_logit
         self.loss_cls = MODELS.build(loss_cls)
@@ -155,8 +171,8 @@ class MaskSetCriterion(nn.Module):
         if targets.labels.numel() == 0:
             return empty, empty
         points = targets.matching
-        pred = InstanceData(scores=cls_score,
-                            masks=self._interpolate(mask_logits, points.rows, points.weights))
+        pred = InstanceData(
+            scores=cls_score, masks=self._interpolate(mask_logits, points.rows, points.weights))
         gt_masks = (points.labels[None] == targets.labels[:, None]).float()  # (G, P_m)
         gt = InstanceData(labels=targets.labels, masks=gt_masks)
         gt_inds = self.assigner.assign(pred, gt).gt_inds
@@ -178,8 +194,11 @@ class MaskSetCriterion(nn.Module):
         gt = (labels == targets.labels[gt_index][:, None]).float()
         return self._interpolate(logits, rows, weights), gt
 
-    def forward(self, cls_scores: torch.Tensor, mask_logits: List[torch.Tensor],
-                targets: List[SampleTargets], assignments: Optional[List[Assignment]] = None,
+    def forward(self,
+                cls_scores: torch.Tensor,
+                mask_logits: List[torch.Tensor],
+                targets: List[SampleTargets],
+                assignments: Optional[List[Assignment]] = None,
                 query_valid: Optional[torch.Tensor] = None) -> Dict[str, torch.Tensor]:
         """Losses of one prediction set.
 
@@ -196,30 +215,35 @@ class MaskSetCriterion(nn.Module):
             dict[str, torch.Tensor]: ``loss_cls``, ``loss_mask``, ``loss_dice``.
         """
         batch, num_queries = cls_scores.shape[:2]
-        class_targets = cls_scores.new_full((batch, num_queries), self.num_classes,
+        class_targets = cls_scores.new_full((batch, num_queries),
+                                            self.num_classes,
                                             dtype=torch.long)
         point_logits, point_gts = [], []
         for b in range(batch):
-            query_index, gt_index = (assignments[b] if assignments is not None else
-                                     self.assign(cls_scores[b].detach(), mask_logits[b].detach(),
-                                                 targets[b]))
+            query_index, gt_index = (
+                assignments[b] if assignments is not None else self.assign(
+                    cls_scores[b].detach(), mask_logits[b].detach(), targets[b]))
             class_targets[b, query_index] = targets[b].labels[gt_index]
             if query_index.numel() and targets[b].uniform.labels.numel():
                 logits, gts = self._mask_points(mask_logits[b][query_index], targets[b], gt_index)
                 point_logits.append(logits)
                 point_gts.append(gts)
-        valid = (torch.ones_like(class_targets, dtype=torch.float) if query_valid is None
-                 else query_valid.float())
-        loss_cls = self.loss_cls(cls_scores.flatten(0, 1), class_targets.flatten(),
-                                 valid.flatten(),
-                                 avg_factor=(self.class_weight[class_targets] * valid).sum())
+        valid = (
+            torch.ones_like(class_targets, dtype=torch.float)
+            if query_valid is None else query_valid.float())
+        loss_cls = self.loss_cls(
+            cls_scores.flatten(0, 1),
+            class_targets.flatten(),
+            valid.flatten(),
+            avg_factor=(self.class_weight[class_targets] * valid).sum())
         num_masks = sum(x.shape[0] for x in point_logits)
         num_masks = reduce_mean(cls_scores.new_tensor([float(num_masks)])).clamp(min=1).item()
         if not point_logits:
             zero = sum(m.sum() for m in mask_logits) * 0.0
             return dict(loss_cls=loss_cls, loss_mask=zero, loss_dice=zero)
         logits, gts = torch.cat(point_logits), torch.cat(point_gts)  # (M, P)
-        return dict(loss_cls=loss_cls,
-                    loss_mask=self.loss_mask(logits.flatten(), gts.flatten(),
-                                             avg_factor=num_masks * logits.shape[1]),
-                    loss_dice=self.loss_dice(logits, gts, avg_factor=num_masks))
+        return dict(
+            loss_cls=loss_cls,
+            loss_mask=self.loss_mask(
+                logits.flatten(), gts.flatten(), avg_factor=num_masks * logits.shape[1]),
+            loss_dice=self.loss_dice(logits, gts, avg_factor=num_masks))

@@ -21,7 +21,7 @@ def class_point_weights(class_frequencies: Sequence[float], power: float = 0.25)
                          f'numbers, got {list(class_frequencies)}')
     table = torch.zeros(256, dtype=torch.float64)
     inv = 1.0 / freq
-    table[:freq.numel()] = (inv / inv.min()) ** power
+    table[:freq.numel()] = (inv / inv.min())**power
     return table.float()
 
 
@@ -42,7 +42,7 @@ def sample_valid_voxels(gt_flat: torch.Tensor,
     if valid.numel() == 0 or num_points == 0:
         return valid.new_zeros(0)
     if weight_table is None:
-        pick = torch.randint(valid.numel(), (num_points,), device=gt_flat.device)
+        pick = torch.randint(valid.numel(), (num_points, ), device=gt_flat.device)
     else:
         weights = weight_table.to(gt_flat.device)[gt_flat[valid].long()]
         if not (weights > 0).any():
