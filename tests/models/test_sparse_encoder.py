@@ -7,20 +7,7 @@ pytest.importorskip('spconv.pytorch', reason='spconv is needed for the sparse en
 pytest.importorskip('mmdet3d', reason='mmdet3d is needed to register the encoder')
 
 from projects.spot_occ.models.backbones import SparseUNetEncoder  # noqa: E402
-from projects.spot_occ.models.utils.sparse_voxels import SparseVoxels  # noqa: E402
-
-
-def random_voxels(grid, num_voxels, channels, batch_size=1, seed=0):
-    """``num_voxels`` distinct random active voxels per sample."""
-    generator = torch.Generator().manual_seed(seed)
-    coords = []
-    for b in range(batch_size):
-        flat = torch.randperm(grid[0] * grid[1] * grid[2], generator=generator)[:num_voxels]
-        x, rest = flat // (grid[1] * grid[2]), flat % (grid[1] * grid[2])
-        coords.append(torch.stack([torch.full_like(x, b), x, rest // grid[2], rest % grid[2]], 1))
-    coords = torch.cat(coords).int()
-    feats = torch.randn(coords.shape[0], channels, generator=generator)
-    return SparseVoxels(coords, feats, grid, batch_size)
+from tests.models.sparse_inputs import random_voxels  # noqa: E402
 
 
 @pytest.mark.parametrize('grid, expected', [
