@@ -2,7 +2,6 @@
 for every parameter (real SPOT head)."""
 import glob
 import os.path as osp
-import pickle
 
 import numpy as np
 import pytest
@@ -16,10 +15,13 @@ from mmdet3d.structures import Det3DDataSample  # noqa: E402
 from mmengine.config import Config  # noqa: E402
 
 import projects.spot_occ  # noqa: E402,F401
+from projects.spot_occ.datasets.io import load_v2_info_cameras  # noqa: E402
 
 REPO_ROOT = osp.dirname(osp.dirname(osp.abspath(__file__)))
 CONFIGS = sorted(glob.glob(osp.join(REPO_ROOT, 'configs', '*.py')))
-NUS_INFO = '/work/shared/data/real_samples/nuscenes/nus_info.pkl'
+from tests.conftest import REAL_SAMPLES  # noqa: E402
+
+NUS_INFO = osp.join(REAL_SAMPLES, 'nuscenes', 'nus_info.pkl')
 HEAD_MISSING = MODELS.get('SPOTHead') is None
 
 
@@ -45,15 +47,8 @@ def test_config_builds(path):
 
 def demo_batch(cfg, batch_size=2, seed=0):
     """A raw batch at the demo sizes with real nuScenes calibration and random GT."""
-    with open(NUS_INFO, 'rb') as f:
-        info = pickle.load(f)['data_list'][0]
-    cam2img, cam2lidar = [], []
-    for cam in info['images'].values():
-        intrinsics = np.eye(4)
-        intrinsics[:3, :3] = np.asarray(cam['cam2img'])
-        cam2img.append(intrinsics)
-        cam2lidar.append(np.linalg.inv(np.asarray(cam['lidar2cam'])))
-    cam2img, cam2lidar = np.stack(cam2img), np.stack(cam2lidar)
+    cameras = load_v2_info_cameras(NUS_INFO)
+    cam2img, cam2lidar = cameras['cam2img'], cameras['cam2lidar']
     height, width = cfg.input_size
     scale = width / 1600
     aug = np.eye(4)

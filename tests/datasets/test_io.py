@@ -1,4 +1,6 @@
 """File readers and writers on hand-made files with exact expected grids."""
+import os.path as osp
+
 import numpy as np
 import pytest
 
@@ -202,3 +204,20 @@ def test_class_tables_agree():
     assert sorted(names.KITTI_LEARNING_MAP_INV) == list(range(len(names.KITTI_OCC_CLASSES)))
     assert len(names.NUSCENES_CLASS_WEIGHTS) == len(names.NUSCENES_OCC_CLASSES) + 1 == 18
     assert len(names.KITTI_CLASS_WEIGHTS) == len(names.KITTI_OCC_CLASSES) + 1 == 21
+
+
+def test_v2_info_cameras_of_the_real_nuscenes_sample(tmp_path):
+    import pickle
+
+    from projects.spot_occ.datasets.io import load_v2_info_cameras
+    from tests.conftest import REAL_SAMPLES
+    cameras = load_v2_info_cameras(osp.join(REAL_SAMPLES, 'nuscenes', 'nus_info.pkl'))
+    assert cameras['cam2img'].shape == cameras['cam2lidar'].shape == (6, 4, 4)
+    assert 'CAM_FRONT' in cameras['names']
+    assert np.allclose(cameras['cam2img'][:, 3], [0, 0, 0, 1])
+    bad = tmp_path / 'bad.pkl'
+    bad.write_bytes(pickle.dumps({'data_list': [{'images': {'CAM_FRONT': {'cam2img': 1}}}]}))
+    with pytest.raises(ValueError, match='bad.pkl: camera CAM_FRONT lacks'):
+        load_v2_info_cameras(str(bad))
+    with pytest.raises(ValueError, match=r'no data_list\[3\]'):
+        load_v2_info_cameras(osp.join(REAL_SAMPLES, 'nuscenes', 'nus_info.pkl'), index=3)

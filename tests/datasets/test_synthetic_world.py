@@ -19,8 +19,9 @@ from projects.spot_occ.datasets.synthetic.world import hash_int, street_primitiv
 from projects.spot_occ.datasets.synthetic.writers import (NUSCENES_INFO_NAME, lidar_input_occupancy,
                                                           write_kitti_scene, write_nuscenes_infos,
                                                           write_nuscenes_scene)
+from tests.conftest import REAL_SAMPLES  # noqa: E402
 
-REAL = '/work/shared/data/real_samples'
+REAL = REAL_SAMPLES
 TINY = dict(grid_size=(40, 40, 8), img_size=(32, 88), num_azimuth=256)
 THINGS = {
     'nuscenes': ('barrier', 'bicycle', 'bus', 'car', 'construction_vehicle', 'motorcycle',

@@ -11,8 +11,9 @@ from projects.spot_occ.datasets.transforms import (BEVAugmentation, ImageAugment
                                                    LoadDepthFromPoints, LoadMultiViewImages,
                                                    LoadOccupancyGT, PackOccInputs)
 from projects.spot_occ.datasets.transforms.geometry import pixels_to_lidar, project_points
+from tests.conftest import REAL_SAMPLES  # noqa: E402
 
-REAL = '/work/shared/data/real_samples'
+REAL = REAL_SAMPLES
 NUS_JPG = osp.join(
     REAL, 'nuscenes/samples/CAM_BACK_LEFT/'
     'n015-2018-07-18-11-07-57+0800__CAM_BACK_LEFT__1531883530447423.jpg')

@@ -1,7 +1,6 @@
 """Tests of the SPOTOcc detector on a tiny model with a test-only head: one training step with
 a gradient for every parameter, predict, and the forward modes."""
 import os.path as osp
-import pickle
 
 import numpy as np
 import pytest
@@ -15,8 +14,10 @@ from mmdet3d.registry import MODELS  # noqa: E402
 from mmdet3d.structures import Det3DDataSample  # noqa: E402
 
 import projects.spot_occ  # noqa: E402,F401  (registers modules, spconv CPU backward)
+from projects.spot_occ.datasets.io import load_v2_info_cameras  # noqa: E402
+from tests.conftest import REAL_SAMPLES  # noqa: E402
 
-NUS_DIR = '/work/shared/data/real_samples/nuscenes'
+NUS_DIR = osp.join(REAL_SAMPLES, 'nuscenes')
 NUS_RANGE = [-51.2, -51.2, -5.0, 51.2, 51.2, 3.0]
 
 
@@ -79,15 +80,8 @@ def tiny_model_cfg():
 
 def make_batch(batch_size=2, seed=0, drop_key=None):
     """Raw batch as the pack transform produces it, with real nuScenes calibration."""
-    with open(osp.join(NUS_DIR, 'nus_info.pkl'), 'rb') as f:
-        info = pickle.load(f)['data_list'][0]
-    cam2img, cam2lidar = [], []
-    for cam in info['images'].values():
-        intrinsics = np.eye(4)
-        intrinsics[:3, :3] = np.asarray(cam['cam2img'])
-        cam2img.append(intrinsics)
-        cam2lidar.append(np.linalg.inv(np.asarray(cam['lidar2cam'])))
-    cam2img, cam2lidar = np.stack(cam2img), np.stack(cam2lidar)
+    cameras = load_v2_info_cameras(osp.join(NUS_DIR, 'nus_info.pkl'))
+    cam2img, cam2lidar = cameras['cam2img'], cameras['cam2lidar']
     aug = np.eye(4)
     aug[0, 0] = aug[1, 1] = 64 / 1600
     aug[1, 3] = -4.  # 36 x 64 resized, bottom crop to 32 x 64

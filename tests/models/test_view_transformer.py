@@ -1,7 +1,6 @@
 """Tests of the LSS view transformer: geometry with real nuScenes calibration, voxel pooling
 against a python-loop reference, the depth loss and the module's shapes."""
 import os.path as osp
-import pickle
 
 import numpy as np
 import pytest
@@ -9,28 +8,24 @@ import torch
 
 pytest.importorskip('mmdet3d', reason='mmdet3d is needed to register the view transformer')
 
+from projects.spot_occ.datasets.io import load_v2_info_cameras  # noqa: E402
 from projects.spot_occ.models.view_transformers import LSSViewTransformer  # noqa: E402
 from projects.spot_occ.models.view_transformers.lss_functional import (  # noqa: E402
     camera_params_vector, depth_bin_centres, depth_loss, downsample_depth, frustum_points,
     frustum_to_lidar, voxel_pooling)
+from tests.conftest import REAL_SAMPLES  # noqa: E402
 
-NUS_DIR = '/work/shared/data/real_samples/nuscenes'
+NUS_DIR = osp.join(REAL_SAMPLES, 'nuscenes')
 NUS_RANGE = [-51.2, -51.2, -5.0, 51.2, 51.2, 3.0]
 NUS_LSS_GRID = (128, 128, 10)
 
 
 def nuscenes_cameras():
     """(N, 4, 4) cam2img and cam2lidar of the first real nuScenes sample, and its lidar file."""
-    with open(osp.join(NUS_DIR, 'nus_info.pkl'), 'rb') as f:
-        sample = pickle.load(f)['data_list'][0]
-    cam2img, cam2lidar = [], []
-    for cam in sample['images'].values():
-        intrinsics = np.eye(4)
-        intrinsics[:3, :3] = np.asarray(cam['cam2img'])
-        cam2img.append(intrinsics)
-        cam2lidar.append(np.linalg.inv(np.asarray(cam['lidar2cam'])))
-    lidar_file = osp.join(NUS_DIR, 'samples/LIDAR_TOP', sample['lidar_points']['lidar_path'])
-    return (torch.tensor(np.stack(cam2img)), torch.tensor(np.stack(cam2lidar)), lidar_file)
+    cameras = load_v2_info_cameras(osp.join(NUS_DIR, 'nus_info.pkl'))
+    lidar_file = osp.join(NUS_DIR, 'samples/LIDAR_TOP',
+                          cameras['sample']['lidar_points']['lidar_path'])
+    return torch.tensor(cameras['cam2img']), torch.tensor(cameras['cam2lidar']), lidar_file
 
 
 def image_aug(scale: float, crop_top: float, flip_width: float = None, angle: float = 0.):

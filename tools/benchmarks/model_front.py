@@ -12,7 +12,6 @@ geometry), LSS voxel pooling, sparse encoder, sparse feature pyramid. Times are 
 import argparse
 import json
 import os.path as osp
-import pickle
 import statistics
 import sys
 import threading
@@ -28,7 +27,8 @@ import torch  # noqa: E402
 from einops import rearrange  # noqa: E402
 from mmengine.config import Config  # noqa: E402
 
-NUS_INFO = '/work/shared/data/real_samples/nuscenes/nus_info.pkl'
+# real nuScenes calibration (MMDetection3D's test fixture, stored with the tests)
+NUS_INFO = osp.join(REPO_ROOT, 'tests', 'data', 'real_samples', 'nuscenes', 'nus_info.pkl')
 
 
 def rss_bytes() -> int:
@@ -72,14 +72,9 @@ class PeakMemory:
 
 def nuscenes_cameras(image_size, device):
     """Real calibration of the first nuScenes test sample, resized + bottom-cropped."""
-    with open(NUS_INFO, 'rb') as f:
-        info = pickle.load(f)['data_list'][0]
-    cam2img, cam2lidar = [], []
-    for cam in info['images'].values():
-        intrinsics = np.eye(4)
-        intrinsics[:3, :3] = np.asarray(cam['cam2img'])
-        cam2img.append(intrinsics)
-        cam2lidar.append(np.linalg.inv(np.asarray(cam['lidar2cam'])))
+    from projects.spot_occ.datasets.io import load_v2_info_cameras
+    calib = load_v2_info_cameras(NUS_INFO)
+    cam2img, cam2lidar = calib['cam2img'], calib['cam2lidar']
     scale = image_size[1] / 1600
     aug = np.eye(4)
     aug[0, 0] = aug[1, 1] = scale

@@ -300,3 +300,33 @@ def load_points(path: str, num_features: int) -> np.ndarray:
         raise ValueError(f'{path}: {data.size} float32 values is not a multiple of '
                          f'num_features={num_features}')
     return data.reshape(-1, num_features)
+
+
+def load_v2_info_cameras(path: str, index: int = 0) -> Dict[str, np.ndarray]:
+    """Camera matrices of one sample of an mmdet3d v2 info pkl (``data_list[index]['images']``).
+
+    Args:
+        path (str): the info pkl.
+        index (int): the sample. Defaults to 0.
+
+    Returns:
+        dict: ``cam2img`` (N, 4, 4) padded intrinsics, ``cam2lidar`` (N, 4, 4) =
+        inv(``lidar2cam``), ``names`` list of the N camera names, ``sample`` the info dict.
+    """
+    import pickle
+    _require_file(path)
+    with open(path, 'rb') as f:
+        infos = pickle.load(f)
+    try:
+        sample = infos['data_list'][index]
+        cameras = sample['images']
+    except (KeyError, IndexError, TypeError) as error:
+        raise ValueError(f'{path}: no data_list[{index}]["images"] ({error!r})') from None
+    cam2img = np.tile(np.eye(4), (len(cameras), 1, 1))
+    cam2lidar = []
+    for n, (name, cam) in enumerate(cameras.items()):
+        if 'cam2img' not in cam or 'lidar2cam' not in cam:
+            raise ValueError(f'{path}: camera {name} lacks cam2img or lidar2cam')
+        cam2img[n, :3, :3] = np.asarray(cam['cam2img'])[:3, :3]
+        cam2lidar.append(np.linalg.inv(np.asarray(cam['lidar2cam'], dtype=np.float64)))
+    return dict(cam2img=cam2img, cam2lidar=np.stack(cam2lidar), names=list(cameras), sample=sample)

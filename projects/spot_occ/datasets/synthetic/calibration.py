@@ -1,6 +1,6 @@
 """Real sensor calibrations, scaled to the synthetic image size.
 
-The numbers are those of the real samples in ``/work/shared/data/real_samples`` (the first
+The numbers are those of the real samples in ``tests/data/real_samples`` (the first
 nuScenes sample of ``nuscenes/nus_info.pkl``: ``cam2img``, ``cam2ego``, ``lidar2ego``; KITTI
 frame 000000: ``CAM0..3 cam2img`` and ``lidar2cam`` of ``kitti/kitti_infos_train.pkl``, equal to
 ``training/calib/000000.pkl``), stored here so the generator needs no data files; a test checks
