@@ -16,13 +16,11 @@ from mmengine.config import Config  # noqa: E402
 
 import projects.spot_occ  # noqa: E402,F401
 from projects.spot_occ.datasets.io import load_v2_info_cameras  # noqa: E402
+from tests.conftest import REAL_SAMPLES, REPO_ROOT  # noqa: E402
 
-REPO_ROOT = osp.dirname(osp.dirname(osp.abspath(__file__)))
 CONFIGS = sorted(glob.glob(osp.join(REPO_ROOT, 'configs', '*.py')))
-from tests.conftest import REAL_SAMPLES  # noqa: E402
 
 NUS_INFO = osp.join(REAL_SAMPLES, 'nuscenes', 'nus_info.pkl')
-HEAD_MISSING = MODELS.get('SPOTHead') is None
 
 
 def load_model_cfg(path):
@@ -33,8 +31,6 @@ def load_model_cfg(path):
 
 @pytest.mark.parametrize('path', CONFIGS, ids=[osp.basename(p) for p in CONFIGS])
 def test_config_builds(path):
-    if HEAD_MISSING:
-        pytest.skip('SPOTHead is not registered yet (projects/spot_occ/models/heads/spot_head.py)')
     cfg = load_model_cfg(path)
     model = MODELS.build(cfg.model)
     head = model.occ_head
@@ -79,7 +75,6 @@ def demo_batch(cfg, batch_size=2, seed=0):
     return dict(inputs=dict(img=images), data_samples=samples)
 
 
-@pytest.mark.skipif(HEAD_MISSING, reason='SPOTHead is not registered yet')
 @pytest.mark.slow
 def test_demo_training_step_gives_every_parameter_a_gradient():
     torch.manual_seed(0)

@@ -38,8 +38,6 @@ def test_pipeline_steps_construct(path):
 
 @pytest.mark.parametrize('path', sorted(CONFIGS))
 def test_datasets_build_from_config(path):
-    # the mmdet3d registry imports mmdet3d.datasets, which needs pyquaternion
-    pytest.importorskip('pyquaternion', reason='mmdet3d.datasets needs pyquaternion')
     from mmdet3d.registry import DATASETS
     from mmengine.registry import DefaultScope
     cfg = Config.fromfile(path)

@@ -265,7 +265,6 @@ def test_through_datasets(nus_scene, kitti_scene, tmp_path):
         assert np.median(relative) < 0.05
 
 
-@pytest.mark.skipif(not osp.isdir(REAL), reason=f'real calibration samples not at {REAL}')
 def test_calibration_constants_match_real_files():
     with open(osp.join(REAL, 'nuscenes/nus_info.pkl'), 'rb') as file:
         sample = pickle.load(file)['data_list'][0]

@@ -22,7 +22,6 @@ NUS_BIN = osp.join(
     'n015-2018-08-02-17-16-37+0800__LIDAR_TOP__1533201470948018.pcd.bin')
 NUS_CAMERAS = ('CAM_FRONT', 'CAM_FRONT_RIGHT', 'CAM_FRONT_LEFT', 'CAM_BACK', 'CAM_BACK_LEFT',
                'CAM_BACK_RIGHT')
-needs_real = pytest.mark.skipif(not osp.isdir(REAL), reason=f'{REAL} (real samples) missing')
 
 
 def _write_image(path, height, width, dot=None):
@@ -134,7 +133,6 @@ def _nus_cameras():
     return np.stack(cam2img), np.stack(cam2lidar), np.stack(lidar2img)
 
 
-@needs_real
 def test_real_nuscenes_image_augmented_to_input_size():
     results = LoadMultiViewImages(num_cameras=1)(_results([NUS_JPG]))
     assert results['img'][0].shape == (900, 1600, 3)
@@ -143,7 +141,6 @@ def test_real_nuscenes_image_augmented_to_input_size():
         assert out['img'][0].shape == (256, 704, 3) and out['img'][0].std() > 10
 
 
-@needs_real
 def test_real_nuscenes_points_project_into_cameras(tmp_path):
     cam2img, cam2lidar, lidar2img = _nus_cameras()
     paths = [_write_image(tmp_path / f'{cam}.jpg', 900, 1600) for cam in NUS_CAMERAS]
@@ -167,7 +164,6 @@ def test_real_nuscenes_points_project_into_cameras(tmp_path):
     assert 0 < np.count_nonzero(depth) <= total <= len(points)
 
 
-@needs_real
 def test_real_kitti_depth_map_inverts_to_the_points():
     with open(osp.join(REAL, 'kitti/training/calib/000000.pkl'), 'rb') as file:
         calib = pickle.load(file)

@@ -103,7 +103,7 @@ def test_submission_paths():
 
 @pytest.mark.parametrize('fmt', ['semantickitti', 'nuscenes'])
 def test_submission_round_trip(tmp_path, fmt):
-    io = pytest.importorskip('projects.spot_occ.datasets.io')
+    from projects.spot_occ.datasets import io
     shape = (256, 256, 32) if fmt == 'semantickitti' else (8, 6, 4)
     rng = np.random.default_rng(0)
     pred = rng.integers(0, 4, shape).astype(np.uint8)
