@@ -68,10 +68,14 @@ def select_prototypes(query: torch.Tensor,
         if key_mask is not None:
             scores = scores.masked_fill(~key_mask[None, :, start:stop], float('-inf'))
         kept = best_scores.shape[-1]
+        if kept == 0:  # first chunk: nothing to merge with
+            best_scores, pos = scores.topk(min(k, stop - start), dim=-1, sorted=False)
+            best_index = pos + start
+            continue
         scores = torch.cat((best_scores, scores), dim=-1)  # (H, Q, K + n)
         best_scores, pos = scores.topk(min(k, scores.shape[-1]), dim=-1, sorted=False)
         # positions < kept point into the running selection, the others into this chunk
-        previous = best_index.gather(-1, pos.clamp(max=kept - 1)) if kept else pos
+        previous = best_index.gather(-1, pos.clamp(max=kept - 1))
         best_index = torch.where(pos < kept, previous, pos - kept + start)  # (H, Q, K)
     return best_index, best_scores
 
