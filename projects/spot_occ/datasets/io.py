@@ -13,6 +13,7 @@ Glossary: R rows of a sparse file, (X, Y, Z) the dense grid shape.
 """
 import os
 import os.path as osp
+import pickle
 import tempfile
 from typing import Callable, Dict, Mapping, Sequence, Tuple
 
@@ -313,7 +314,6 @@ def load_v2_info_cameras(path: str, index: int = 0) -> Dict[str, np.ndarray]:
         dict: ``cam2img`` (N, 4, 4) padded intrinsics, ``cam2lidar`` (N, 4, 4) =
         inv(``lidar2cam``), ``names`` list of the N camera names, ``sample`` the info dict.
     """
-    import pickle
     _require_file(path)
     with open(path, 'rb') as f:
         infos = pickle.load(f)
