@@ -124,8 +124,9 @@ def test_spot_cross_attention_ratio_one_is_dense_attention_plus_gated_update():
     layer = SPOTCrossAttention(
         embed_dims=12, num_heads=3, topk_ratio=1.0, min_k=1, chunk_size=5).double()
     query, query_pos = torch.randn(2, 4, 12).double(), torch.randn(2, 4, 12).double()
-    key, value = torch.randn(9, 12).double(), torch.randn(9, 12).double()
-    out = layer.attend_single(query[0], query_pos[0], key, value)
+    value, key_pos = torch.randn(9, 12).double(), torch.randn(9, 12).double()
+    key = value + key_pos
+    out = layer.attend_single(query[0], query_pos[0], value, key_pos)
     query_proj = layer.q_proj(query[0] + query_pos[0])
     split = 'n (h d) -> h n d'
     v_agg = dense_cosine_attention(

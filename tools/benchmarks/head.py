@@ -1,30 +1,39 @@
 """SPOT vs SparseOcc-style masked vs plain dense cross-attention in the same head.
 
     python tools/benchmark.py head [--dataset nus kitti] [--mode inference|train]
-        [--variants spot spot_unguided masked dense] [--active-fraction 0.5]
-        [--repeats 3] [--warmup 1] [--device cpu|cuda] [--scopes decoder predict]
-        [--threads N] [--dn] [--json PATH]
+        [--variants spot spot_maxpool spot_unguided masked masked_meanpool dense]
+        [--active-fraction 0.5] [--repeats 3] [--warmup 1] [--device cpu|cuda]
+        [--scopes decoder predict] [--threads N] [--dn] [--json PATH]
 
 Every variant gets identical random sparse features (same seed): Q=100, C=192, 6 heads,
 9 layers, levels 16x16x2 / 32x32x3 (KITTI x4) / 64x64x5 (x8) and mask features 128x128x10
-(x16), each with ``--active-fraction`` of the cells active. Variants: ``spot`` (paper:
-matching queries guided by their previous predicted masks, so the mask head runs after every
-layer), ``spot_unguided`` (released code: no guidance, mask head only after the last layer),
-``masked`` (SparseOcc: dense grids, masked attention, mask head every layer), ``dense`` (no
-mask, mask head only at the end).
+(x16), each with ``--active-fraction`` of the cells active. Variants:
+
+* ``spot`` (paper default): matching queries guided by their previous predicted masks,
+  mean-pooled to the level (computed from mean-pooled features: no per-layer mask head);
+* ``spot_maxpool``: the same with SparseOcc's max-pooling, so the mask head runs after every
+  layer;
+* ``spot_unguided`` (released code): no guidance, mask head only after the last layer;
+* ``masked`` (SparseOcc, the baseline): dense grids, masked attention, max-pooled guidance,
+  mask head every layer;
+* ``masked_meanpool``: the baseline with the mean-pooled guidance, to separate the effect of
+  the pooling rule from that of the attention;
+* ``dense``: dense attention without a mask, mask head only at the end.
 
 Scopes: inference mode times ``decoder`` (``head.forward`` under no_grad: queries to the last
 mask logits on the 128-grid) and ``predict`` (``head.predict``: decoder + chunked upsampling to
 GT resolution + class-weighted argmax); train mode times ``train_step`` (``head.loss`` +
 backward, real point counts, random GT).
 
-Timing: median over ``--repeats`` after ``--warmup`` runs (``torch.cuda.synchronize`` on
-CUDA). Peak memory: on CUDA ``max_memory_allocated`` minus the allocation before the run; on
-CPU each variant runs in its own subprocess (glibc ``MALLOC_MMAP_THRESHOLD_=65536`` so large
-frees return to the OS), the resident-set high-water mark is reset before every run
-(``/proc/self/clear_refs`` = 5) and the peak is ``VmHWM`` after the run minus ``VmRSS`` before;
-the max over repeats is reported. ``cpu_ms`` (median process CPU time, all threads) is
-printed beside the wall time: on a shared machine it is the steadier number.
+Timing: median wall time over ``--repeats`` after ``--warmup`` runs (``torch.cuda.synchronize``
+on CUDA); ``cpu_ms`` (median process CPU time, all threads) is printed beside it: on a shared
+machine it is the steadier number. Peak memory: on CUDA ``max_memory_allocated`` minus the
+allocation before the run. On CPU every variant runs in two subprocesses: one times it with
+the default allocator, the other measures memory with glibc ``MALLOC_MMAP_THRESHOLD_=65536``
+(large frees return to the OS, so the resident set follows the live tensors; this slows the
+allocator down, which is why it does not time): the resident-set high-water mark is reset
+before every run (``/proc/self/clear_refs`` = 5) and the peak is ``VmHWM`` after the run minus
+``VmRSS`` before; the max over repeats is reported.
 JSON: ``{"<dataset>/<variant>/<scope>": {"median_ms": .., "peak_mb": .., "cpu_ms": ..}}``.
 """
 import argparse
@@ -50,9 +59,11 @@ SCALES = dict(
         num_classes=20,
         factor=2))
 VARIANTS = dict(
-    spot=dict(cross_attn_type='spot', query_guidance='predicted'),
+    spot=dict(cross_attn_type='spot', query_guidance='predicted', guidance_pooling='mean'),
+    spot_maxpool=dict(cross_attn_type='spot', query_guidance='predicted', guidance_pooling='max'),
     spot_unguided=dict(cross_attn_type='spot', query_guidance='none'),
-    masked=dict(cross_attn_type='masked'),
+    masked=dict(cross_attn_type='masked', guidance_pooling='max'),
+    masked_meanpool=dict(cross_attn_type='masked', guidance_pooling='mean'),
     dense=dict(cross_attn_type='dense'))
 EMBED_DIMS = 192
 
@@ -78,6 +89,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument('--dn', action='store_true', help='train mode: enable DN queries')
     parser.add_argument('--json', help='write the results here')
     parser.add_argument('--worker', nargs=2, metavar=('DATASET', 'VARIANT'), help=argparse.SUPPRESS)
+    parser.add_argument('--measure', choices=['time', 'memory'], help=argparse.SUPPRESS)
     return parser.parse_args(argv)
 
 
@@ -158,8 +170,9 @@ def _proc_kb(field: str) -> int:
     raise RuntimeError(f'tools/benchmarks/head.py: no {field} in /proc/self/status')
 
 
-def measure(fn: Callable[[], None], device: str, repeats: int, warmup: int) -> Dict[str, float]:
-    """Median ms and peak MB of ``fn`` (module docstring)."""
+def measure(fn: Callable[[], None], device: str, repeats: int, warmup: int,
+            what=('time', 'memory')) -> Dict[str, float]:
+    """Median ms and/or peak MB of ``fn`` (module docstring)."""
     for _ in range(warmup):
         fn()
     times, cpu_times, peaks = [], [], []
@@ -168,7 +181,7 @@ def measure(fn: Callable[[], None], device: str, repeats: int, warmup: int) -> D
             torch.cuda.synchronize()
             torch.cuda.reset_peak_memory_stats()
             base = torch.cuda.memory_allocated()
-        else:
+        elif 'memory' in what:
             with open('/proc/self/clear_refs', 'w') as refs:
                 refs.write('5')
             base = _proc_kb('VmRSS') * 1024
@@ -177,13 +190,18 @@ def measure(fn: Callable[[], None], device: str, repeats: int, warmup: int) -> D
         if device == 'cuda':
             torch.cuda.synchronize()
             peak = torch.cuda.max_memory_allocated()
-        else:
+        elif 'memory' in what:
             peak = _proc_kb('VmHWM') * 1024
         times.append((time.perf_counter() - start) * 1e3)
         cpu_times.append((time.process_time() - cpu_start) * 1e3)
-        peaks.append((peak - base) / 2**20)
-    return dict(
-        median_ms=statistics.median(times), peak_mb=max(peaks), cpu_ms=statistics.median(cpu_times))
+        if 'memory' in what:
+            peaks.append((peak - base) / 2**20)
+    result = {}
+    if 'time' in what:
+        result.update(median_ms=statistics.median(times), cpu_ms=statistics.median(cpu_times))
+    if 'memory' in what:
+        result.update(peak_mb=max(peaks))
+    return result
 
 
 def run_worker(args) -> None:
@@ -192,10 +210,25 @@ def run_worker(args) -> None:
         torch.set_num_threads(args.threads)
     case = build_case(args, dataset, variant)
     result = {
-        scope: measure(fn, args.device, args.repeats, args.warmup)
+        scope: measure(fn, args.device, args.repeats, args.warmup, (args.measure, ))
         for scope, fn in select_scopes(args, *case).items()
     }
     print('RESULT ' + json.dumps(result))
+
+
+def _subprocess_worker(argv: List[str], dataset: str, variant: str, what: str,
+                       env: Dict[str, str]) -> Dict[str, dict]:
+    cmd = [
+        sys.executable, '-m', 'tools.benchmarks.head', *argv, '--worker', dataset, variant,
+        '--measure', what
+    ]
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    proc = subprocess.run(cmd, env=env, cwd=root, capture_output=True, text=True)
+    lines = [line for line in proc.stdout.splitlines() if line.startswith('RESULT ')]
+    if proc.returncode or not lines:
+        raise RuntimeError(f'tools/benchmarks/head.py: worker {dataset}/{variant} ({what}) '
+                           f'failed:\n{proc.stderr[-3000:]}')
+    return json.loads(lines[-1][len('RESULT '):])
 
 
 def run_case(args, argv: List[str], dataset: str, variant: str) -> Dict[str, dict]:
@@ -205,15 +238,10 @@ def run_case(args, argv: List[str], dataset: str, variant: str) -> Dict[str, dic
             scope: measure(fn, 'cuda', args.repeats, args.warmup)
             for scope, fn in select_scopes(args, *case).items()
         }
-    env = dict(os.environ, MALLOC_MMAP_THRESHOLD_='65536')
-    cmd = [sys.executable, '-m', 'tools.benchmarks.head', *argv, '--worker', dataset, variant]
-    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-    proc = subprocess.run(cmd, env=env, cwd=root, capture_output=True, text=True)
-    lines = [line for line in proc.stdout.splitlines() if line.startswith('RESULT ')]
-    if proc.returncode or not lines:
-        raise RuntimeError(f'tools/benchmarks/head.py: worker {dataset}/{variant} failed:\n'
-                           f'{proc.stderr[-3000:]}')
-    return json.loads(lines[-1][len('RESULT '):])
+    timed = _subprocess_worker(argv, dataset, variant, 'time', dict(os.environ))
+    sized = _subprocess_worker(argv, dataset, variant, 'memory',
+                               dict(os.environ, MALLOC_MMAP_THRESHOLD_='65536'))
+    return {scope: dict(timed[scope], **sized[scope]) for scope in timed}
 
 
 def report(results: Dict[str, Dict[str, dict]], dataset: str) -> None:

@@ -7,12 +7,13 @@ b on the mask-feature grid, G cells of a level's dense grid, S = num_layers + 1 
 Layer i reads level ``i % num_levels`` (coarse to fine). Predictions (class logits, and mask
 logits = MLP(query) . mask-feature voxel features) are made before the first layer and after
 every layer. Cross-attention guidance (``key_mask``, ``True`` = may attend) comes from the
-previous prediction set, max-pooled to the level (a cell is allowed when one of its active
-mask-grid voxels has sigmoid >= 0.5; inactive voxels never allow a cell): for matching
-queries when ``query_guidance='predicted'`` (paper; SparseOcc's masked attention), for DN
-queries from their GT masks (see ``DNQueryGenerator``). At inference the mask head runs only
-where needed: the last set, plus every set when guidance needs it (``query_guidance=
-'predicted'``: 10 mask predictions of Q x V; ``'none'``: 1) or ``return_layer_masks``.
+previous prediction set for matching queries when ``query_guidance='predicted'`` (paper;
+SparseOcc's masked attention), pooled to the level by ``guidance_pooling`` (see
+``PredictedMaskGuidance``: ``'mean'``, Mask2Former's linear downsampling, is computed from
+mean-pooled features without the full-resolution masks; ``'max'``, SparseOcc's, needs them),
+and for DN queries from their GT masks (see ``DNQueryGenerator``). At inference the mask head
+runs only where needed: the last set, plus every set when ``'max'`` guidance or
+``return_layer_masks`` needs it.
 """
 from typing import Dict, List, Optional, Sequence, Tuple
 
@@ -23,7 +24,8 @@ from mmengine.model import BaseModule
 from torch import nn
 
 from ..layers.level_memory import LevelMemory, MaskFeatureGrid
-from ..layers.mask_pooling import class_presence_per_cell, level_cell_index, pool_masks_to_level
+from ..layers.mask_pooling import class_presence_per_cell
+from ..layers.query_guidance import GUIDANCE_POOLINGS, PredictedMaskGuidance
 from ..layers.semantic_inference import semantic_from_sparse_masks
 from ..losses.mask_set_criterion import gt_object_labels
 from ..utils.sparse_voxels import SparseVoxels
@@ -31,6 +33,7 @@ from .dn_query_generator import DNMeta
 
 CROSS_ATTN_TYPES = ('spot', 'masked', 'dense')
 DEFAULT_GUIDANCE = dict(spot='predicted', masked='predicted', dense='none')
+DEFAULT_GUIDANCE_POOLING = dict(spot='mean', masked='max', dense='max')
 Predictions = Tuple[List[torch.Tensor], List[List[torch.Tensor]], Optional[DNMeta]]
 
 
@@ -55,6 +58,9 @@ class SPOTHead(BaseModule):
         chunk_size (int, optional): SPOT keys scored at once. Defaults to 8192.
         query_guidance (str, optional): ``'predicted'`` or ``'none'`` for matching queries;
             None = ``'predicted'`` for spot / masked, ``'none'`` for dense.
+        guidance_pooling (str, optional): how predicted masks reach a level, ``'mean'`` or
+            ``'max'``; None = ``'mean'`` for spot (the paper does not say; Mask2Former's
+            rule), ``'max'`` for masked (SparseOcc's rule, REFERENCE sec. 9).
         upsample_factor (int): GT / mask-grid resolution (4 nuScenes, 2 KITTI). Defaults to 4.
         dn_cfg (dict, optional): ``DNQueryGenerator`` config without ``num_classes`` and
             ``embed_dims`` (taken from here); None disables DN. Defaults to None.
@@ -84,6 +90,7 @@ class SPOTHead(BaseModule):
                  softmax_scale: str = 'embed_dims',
                  chunk_size: Optional[int] = 8192,
                  query_guidance: Optional[str] = None,
+                 guidance_pooling: Optional[str] = None,
                  upsample_factor: int = 4,
                  dn_cfg: Optional[dict] = None,
                  dn_loss_layers: str = 'all',
@@ -92,7 +99,9 @@ class SPOTHead(BaseModule):
                  test_cfg: Optional[dict] = None,
                  init_cfg: Optional[dict] = None) -> None:
         super().__init__(init_cfg=init_cfg)
-        self._check_args(cross_attn_type, query_guidance, dn_loss_layers, train_cfg, test_cfg)
+        self._check_args(cross_attn_type, query_guidance, guidance_pooling, dn_loss_layers,
+                         train_cfg, test_cfg)
+        self.cross_attn_type = cross_attn_type
         self.num_classes = num_classes
         self.num_queries = num_queries
         self.num_heads = num_heads
@@ -100,6 +109,7 @@ class SPOTHead(BaseModule):
         self.num_pos_feats = num_pos_feats
         self.upsample_factor = upsample_factor
         self.query_guidance = query_guidance or DEFAULT_GUIDANCE[cross_attn_type]
+        self.guidance_pooling = guidance_pooling or DEFAULT_GUIDANCE_POOLING[cross_attn_type]
         self.dn_loss_layers = dn_loss_layers
         self.test_cfg = dict(
             dict(return_layer_masks=False, predict_chunk_size=32768), **(test_cfg or {}))
@@ -141,7 +151,8 @@ class SPOTHead(BaseModule):
             dict(criterion, num_classes=num_classes, upsample_factor=upsample_factor))
 
     @staticmethod
-    def _check_args(cross_attn_type, query_guidance, dn_loss_layers, train_cfg, test_cfg):
+    def _check_args(cross_attn_type, query_guidance, guidance_pooling, dn_loss_layers, train_cfg,
+                    test_cfg):
         if cross_attn_type not in CROSS_ATTN_TYPES:
             raise ValueError(f'spot_head.py: cross_attn_type must be one of {CROSS_ATTN_TYPES}, '
                              f'got {cross_attn_type!r}')
@@ -150,6 +161,9 @@ class SPOTHead(BaseModule):
             raise ValueError(f'spot_head.py: query_guidance={query_guidance!r} is not valid for '
                              f'cross_attn_type={cross_attn_type!r}; use one of '
                              f'{allowed[cross_attn_type]}')
+        if guidance_pooling is not None and guidance_pooling not in GUIDANCE_POOLINGS:
+            raise ValueError(f'spot_head.py: guidance_pooling must be one of {GUIDANCE_POOLINGS}, '
+                             f'got {guidance_pooling!r}')
         if dn_loss_layers not in ('all', 'first'):
             raise ValueError(f"spot_head.py: dn_loss_layers must be 'all' or 'first', got "
                              f'{dn_loss_layers!r}')
@@ -175,36 +189,33 @@ class SPOTHead(BaseModule):
         ]
         return memories, MaskFeatureGrid.from_voxels(mask_features)
 
-    def _predict_set(self, query: torch.Tensor, grid: MaskFeatureGrid,
-                     with_masks: bool) -> Tuple[torch.Tensor, Optional[List[torch.Tensor]]]:
-        """Class logits (B, L, K + 1) and per-sample mask logits (L, V_b) (or None)."""
+    def _predict_set(self, query: torch.Tensor, grid: MaskFeatureGrid, with_masks: bool):
+        """Class logits (B, L, K + 1), mask embeddings (B, L, C) and per-sample mask logits
+        (L, V_b) (or None)."""
         query = self.decoder_norm(query)
         cls_scores = self.cls_embed(query)
-        if not with_masks:
-            return cls_scores, None
         embed = self.mask_embed(query)  # (B, L, C)
+        if not with_masks:
+            return cls_scores, embed, None
         masks = [
             torch.einsum('qc,vc->qv', embed[b], grid.feats[grid.rows(b)])
             for b in range(query.shape[0])
         ]
-        return cls_scores, masks
+        return cls_scores, embed, masks
 
-    def _pooled_predictions(self, masks: List[torch.Tensor], grid: MaskFeatureGrid,
-                            memory: LevelMemory) -> torch.Tensor:
-        """(B, L, G) bool: previous predicted masks max-pooled to the level."""
-        cells = level_cell_index(grid.coords, grid.spatial_shape, memory.spatial_shape)
-        return torch.stack([
-            pool_masks_to_level(mask.detach() >= 0, cells[grid.rows(b)], memory.num_cells)
-            for b, mask in enumerate(masks)
-        ])
+    def _guidance(self, grid: MaskFeatureGrid,
+                  memories: List[LevelMemory]) -> Optional[PredictedMaskGuidance]:
+        if self.query_guidance != 'predicted':
+            return None
+        return PredictedMaskGuidance(
+            self.guidance_pooling, grid, memories, active_cells_only=self.cross_attn_type == 'spot')
 
-    def _key_mask(self, layer_index: int, masks: Optional[List[torch.Tensor]],
-                  grid: MaskFeatureGrid, memory: LevelMemory,
+    def _key_mask(self, layer_index: int, guidance: Optional[PredictedMaskGuidance],
+                  embed: torch.Tensor, masks: Optional[List[torch.Tensor]], memory: LevelMemory,
                   dn_guide: Optional[torch.Tensor]) -> Optional[torch.Tensor]:
         """(B, L, G) bool cross-attention mask of one layer, or None (all allowed)."""
-        predicted = (
-            self._pooled_predictions(masks, grid, memory)
-            if self.query_guidance == 'predicted' else None)
+        level = layer_index % self.num_levels
+        predicted = None if guidance is None else guidance.key_mask(level, embed, masks)
         if dn_guide is None or not self.dn_generator.guides_layer(layer_index):
             return predicted
         num_dn = dn_guide.shape[1]
@@ -228,11 +239,11 @@ class SPOTHead(BaseModule):
         ]
         return queries, attn_mask, meta, guides
 
-    def _needed_sets(self) -> List[bool]:
+    def _needed_sets(self, guidance: Optional[PredictedMaskGuidance]) -> List[bool]:
         """Which of the S prediction sets need mask logits in this mode."""
         num_sets = len(self.layers) + 1
         every = (
-            self.training or self.query_guidance == 'predicted'
+            self.training or (guidance is not None and guidance.needs_masks)
             or self.test_cfg['return_layer_masks'])
         return [every or i == num_sets - 1 for i in range(num_sets)]
 
@@ -246,17 +257,18 @@ class SPOTHead(BaseModule):
             dn_query, self_attn_mask, meta, guides = self._dn_inputs(batch_data_samples, memories)
             query = torch.cat((dn_query, query), dim=1)  # (B, L, C)
             query_pos = torch.cat((torch.zeros_like(dn_query), query_pos), dim=1)
-        needed = self._needed_sets()
+        guidance = self._guidance(grid, memories)
+        needed = self._needed_sets(guidance)
         keep_all = self.training or self.test_cfg['return_layer_masks']
-        cls_scores, masks = self._predict_set(query, grid, needed[0])
+        cls_scores, embed, masks = self._predict_set(query, grid, needed[0])
         all_cls, all_masks = [cls_scores], [masks]
         for i, layer in enumerate(self.layers):
             level = i % self.num_levels
-            key_mask = self._key_mask(i, masks, grid, memories[level], guides[level])
+            key_mask = self._key_mask(i, guidance, embed, masks, memories[level], guides[level])
             query = layer(query, query_pos, memories[level], key_mask, self_attn_mask)
             if not keep_all:  # inference: a set's masks are only needed by the next layer
                 all_masks[-1] = None
-            cls_scores, masks = self._predict_set(query, grid, needed[i + 1])
+            cls_scores, embed, masks = self._predict_set(query, grid, needed[i + 1])
             all_cls.append(cls_scores)
             all_masks.append(masks)
         return all_cls, all_masks, meta

@@ -7,15 +7,18 @@ K selected prototypes per query and head (``k = ceil(ratio * N)`` clamped to
 Selection runs under ``no_grad`` over key chunks with a running top-k, so peak memory is
 O(H * Q * (K + chunk)) instead of O(H * Q * N); with autograd the cosine scores of the selected
 keys are then re-computed, so gradients reach queries, keys and values through the selected
-prototypes only. Without autograd the selection's scores are used as they are and the values
-are gathered ``chunk // K`` queries at a time.
+prototypes only, and the selected values are gathered. Without autograd the selection's scores
+are used as they are and the aggregation is one sparse (CSR) matrix product with K entries per
+query and head: O(H * Q * K * D) work and nothing gathered.
 
-Key masks (``True`` = the query may select this key) restrict the selection. A row with no
+Key masks (``True`` = the query may select this key) restrict the selection: blocked keys get
+``-inf`` through an additive bias fused into the score product. A row with no
 allowed key is unblocked entirely (as Mask2Former does with fully masked attention rows). When
 a row allows fewer than K keys, the surplus selected slots are marked invalid and take no part
 in the softmax.
 """
 import math
+import warnings
 from typing import Optional, Tuple
 
 import torch
@@ -31,7 +34,8 @@ def num_prototypes(num_keys: int, ratio: float, min_k: int = 1) -> int:
 
 def unblock_empty_rows(key_mask: torch.Tensor) -> torch.Tensor:
     """(Q, N) bool allowed-mask with every all-``False`` row set to all ``True``."""
-    return key_mask | ~key_mask.any(dim=-1, keepdim=True)
+    empty = ~key_mask.any(dim=-1, keepdim=True)
+    return key_mask | empty if bool(empty.any()) else key_mask
 
 
 @torch.no_grad()
@@ -60,23 +64,28 @@ def select_prototypes(query: torch.Tensor,
     if not 1 <= k <= num_keys:
         raise ValueError(f'prototype_attention.py: need 1 <= k <= N, got k={k}, N={num_keys}')
     chunk = num_keys if chunk_size is None else int(chunk_size)
+    bias = None  # (Q, N): 0 where selectable, -inf where blocked
+    if key_mask is not None:
+        bias = query.new_zeros(key_mask.shape).masked_fill_(~key_mask, float('-inf'))
+    key_t = key.transpose(1, 2)  # (H, D, N)
     best_scores = query.new_empty(num_heads, num_queries, 0)
     best_index = torch.empty(num_heads, num_queries, 0, dtype=torch.long, device=query.device)
     for start in range(0, num_keys, chunk):
         stop = min(start + chunk, num_keys)
-        scores = torch.einsum('hqd,hnd->hqn', query, key[:, start:stop])  # (H, Q, n)
-        if key_mask is not None:
-            scores = scores.masked_fill(~key_mask[None, :, start:stop], float('-inf'))
+        if bias is None:
+            scores = torch.bmm(query, key_t[:, :, start:stop])  # (H, Q, n)
+        else:
+            scores = torch.baddbmm(bias[None, :, start:stop], query, key_t[:, :, start:stop])
         kept = best_scores.shape[-1]
-        if kept == 0:  # first chunk: nothing to merge with
-            best_scores, pos = scores.topk(min(k, stop - start), dim=-1, sorted=False)
-            best_index = pos + start
-            continue
-        scores = torch.cat((best_scores, scores), dim=-1)  # (H, Q, K + n)
+        if kept:  # merge with the running selection: (H, Q, K + n)
+            scores = torch.cat((best_scores, scores), dim=-1)
         best_scores, pos = scores.topk(min(k, scores.shape[-1]), dim=-1, sorted=False)
-        # positions < kept point into the running selection, the others into this chunk
-        previous = best_index.gather(-1, pos.clamp(max=kept - 1))
-        best_index = torch.where(pos < kept, previous, pos - kept + start)  # (H, Q, K)
+        del scores  # freed before the next chunk is scored
+        if kept == 0:
+            best_index = pos + start
+        else:  # positions < kept point into the running selection, the others into the chunk
+            previous = best_index.gather(-1, pos.clamp(max=kept - 1))
+            best_index = torch.where(pos < kept, previous, pos - kept + start)  # (H, Q, K)
     return best_index, best_scores
 
 
@@ -88,22 +97,29 @@ def gather_heads(tensor: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
     return flat.view(*index.shape, dims)
 
 
-def aggregate_prototypes(alpha: torch.Tensor,
-                         value: torch.Tensor,
-                         index: torch.Tensor,
-                         query_chunk: Optional[int] = None) -> torch.Tensor:
+def aggregate_prototypes(alpha: torch.Tensor, value: torch.Tensor,
+                         index: torch.Tensor) -> torch.Tensor:
     """``v_agg[h, q] = sum_j alpha[h, q, j] * value[h, index[h, q, j]]``, (H, Q, D).
 
-    ``query_chunk`` queries are gathered at once (None = all), bounding the (H, q, K, D)
-    gather; use it only without autograd (the gathers would be kept for backward anyway).
+    With autograd the selected values are gathered, (H, Q, K, D); without it the weights form
+    one block-diagonal CSR matrix (H * Q, H * N) with K entries per row, multiplied with the
+    stacked values (H * N, D): no gather, O(H * Q * K * D).
     """
-    step = alpha.shape[1] if query_chunk is None else max(1, int(query_chunk))
-    parts = [
-        torch.einsum('hqk,hqkd->hqd', alpha[:, start:start + step],
-                     gather_heads(value, index[:, start:start + step]))
-        for start in range(0, alpha.shape[1], step)
-    ]
-    return parts[0] if len(parts) == 1 else torch.cat(parts, dim=1)
+    if torch.is_grad_enabled() and (alpha.requires_grad or value.requires_grad):
+        return torch.einsum('hqk,hqkd->hqd', alpha, gather_heads(value, index))
+    num_heads, num_queries, k = alpha.shape
+    num_keys, dims = value.shape[1:]
+    offsets = torch.arange(num_heads, device=index.device)[:, None, None] * num_keys
+    rows = torch.arange(0, num_heads * num_queries * k + 1, k, device=index.device)
+    with warnings.catch_warnings():  # "Sparse CSR tensor support is in beta state"
+        warnings.filterwarnings('ignore', message='Sparse CSR tensor support')
+        weights = torch.sparse_csr_tensor(
+            rows, (index + offsets).flatten(),
+            alpha.flatten(),
+            size=(num_heads * num_queries, num_heads * num_keys),
+            check_invariants=False)
+        out = weights @ value.reshape(num_heads * num_keys, dims)
+    return out.view(num_heads, num_queries, dims)
 
 
 def prototype_attention(query: torch.Tensor,
@@ -113,14 +129,15 @@ def prototype_attention(query: torch.Tensor,
                         min_k: int = 1,
                         temperature: Optional[float] = None,
                         key_mask: Optional[torch.Tensor] = None,
-                        chunk_size: Optional[int] = None) -> Tuple[torch.Tensor, torch.Tensor]:
+                        chunk_size: Optional[int] = None,
+                        unit_keys: bool = False) -> Tuple[torch.Tensor, torch.Tensor]:
     """Top-rho cosine selection per query and head, softmax over the selection, aggregation.
 
     ``alpha = softmax(cos(q, k_I) / temperature)``, ``v_agg = sum_j alpha_j v_j`` (eqs. 1-3).
 
     Args:
         query (torch.Tensor): (H, Q, D) projected queries (not normalised).
-        key (torch.Tensor): (H, N, D) projected keys (not normalised).
+        key (torch.Tensor): (H, N, D) projected keys (normalised here unless ``unit_keys``).
         value (torch.Tensor): (H, N, D) projected values.
         ratio (float): rho, fraction of the N keys kept.
         min_k (int): floor of k (clamped to N). Defaults to 1.
@@ -129,6 +146,8 @@ def prototype_attention(query: torch.Tensor,
         key_mask (torch.Tensor, optional): (Q, N) bool, ``True`` = selectable. All-``False``
             rows are unblocked. Defaults to None.
         chunk_size (int, optional): keys scored at once during selection. Defaults to None.
+        unit_keys (bool): ``key`` is already unit-norm along D (a caller that normalises its
+            own projection holds one (H, N, D) copy instead of two). Defaults to False.
 
     Returns:
         tuple[torch.Tensor, torch.Tensor]: v_agg (H, Q, D) and the selected indices
@@ -145,7 +164,7 @@ def prototype_attention(query: torch.Tensor,
         key_mask = unblock_empty_rows(key_mask)
     k = num_prototypes(key.shape[1], ratio, min_k)
     query_unit = torch.nn.functional.normalize(query, dim=-1)
-    key_unit = torch.nn.functional.normalize(key, dim=-1).contiguous()
+    key_unit = (key if unit_keys else torch.nn.functional.normalize(key, dim=-1)).contiguous()
     value = value.contiguous()  # gathered repeatedly: one copy here, views afterwards
     index, scores = select_prototypes(query_unit, key_unit, k, key_mask, chunk_size)
     valid = torch.isfinite(scores)
@@ -155,8 +174,7 @@ def prototype_attention(query: torch.Tensor,
         scores = torch.einsum('hqd,hqkd->hqk', query_unit, gather_heads(key_unit, index))
         scores = scores.masked_fill(~valid, float('-inf'))
     alpha = (scores / temperature).softmax(dim=-1)  # (H, Q, K)
-    query_chunk = None if with_grad or chunk_size is None else chunk_size // k
-    return aggregate_prototypes(alpha, value, index, query_chunk), index  # (H, Q, D)
+    return aggregate_prototypes(alpha, value, index), index  # (H, Q, D)
 
 
 def dense_cosine_attention(query: torch.Tensor,

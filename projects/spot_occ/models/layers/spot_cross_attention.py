@@ -10,6 +10,7 @@ import torch
 from einops import rearrange
 from mmdet3d.registry import MODELS
 from torch import nn
+from torch.nn import functional as F
 
 from .level_memory import LevelMemory
 from .prototype_attention import prototype_attention
@@ -84,35 +85,39 @@ class SPOTCrossAttention(nn.Module):
     def attend_single(self,
                       query: torch.Tensor,
                       query_pos: torch.Tensor,
-                      key: torch.Tensor,
-                      value: torch.Tensor,
+                      feats: torch.Tensor,
+                      pos: torch.Tensor,
                       key_mask: Optional[torch.Tensor] = None) -> torch.Tensor:
-        """One sample.
+        """One sample. Keys are ``feats + pos``, values ``feats``.
 
         Args:
             query (torch.Tensor): (Q, C).
             query_pos (torch.Tensor): (Q, C).
-            key (torch.Tensor): (N, C) voxel features + position encoding.
-            value (torch.Tensor): (N, C) voxel features.
+            feats (torch.Tensor): (N, C) voxel features.
+            pos (torch.Tensor): (N, C) their position encoding.
             key_mask (torch.Tensor, optional): (Q, N) bool, ``True`` = selectable.
 
         Returns:
             torch.Tensor: (Q, C) refined queries.
         """
         query_proj = self.q_proj(query + query_pos)  # (Q, C)
-        if key.shape[0] == 0:  # no active voxel: the aggregate over an empty set is zero
+        if feats.shape[0] == 0:  # no active voxel: the aggregate over an empty set is zero
             return self.gated_update(query, query_proj, torch.zeros_like(query_proj))
-        split = 'n (h d) -> h n d'
         v_agg, _ = prototype_attention(
-            rearrange(query_proj, split, h=self.num_heads),
-            rearrange(self.k_proj(key), split, h=self.num_heads),
-            rearrange(self.v_proj(value), split, h=self.num_heads),
+            rearrange(query_proj, 'q (h d) -> h q d', h=self.num_heads),
+            F.normalize(self._split_heads(self.k_proj(feats + pos)), dim=-1),
+            self._split_heads(self.v_proj(feats)),
             ratio=self.topk_ratio,
             min_k=self.min_k,
             temperature=self.temperature,
             key_mask=key_mask,
-            chunk_size=self.chunk_size)  # (H, Q, D)
+            chunk_size=self.chunk_size,
+            unit_keys=True)  # (H, Q, D)
         return self.gated_update(query, query_proj, rearrange(v_agg, 'h q d -> q (h d)'))
+
+    def _split_heads(self, tensor: torch.Tensor) -> torch.Tensor:
+        """(N, C) -> contiguous (H, N, D); the (N, C) input is not kept."""
+        return rearrange(tensor, 'n (h d) -> h n d', h=self.num_heads).contiguous()
 
     def forward(self,
                 query: torch.Tensor,
@@ -136,7 +141,7 @@ class SPOTCrossAttention(nn.Module):
         for b in range(query.shape[0]):
             rows = memory.rows(b)
             mask_b = None if key_mask is None else key_mask[b][:, cell_index[rows]]  # (Q, N)
-            feats = memory.feats[rows]
             outputs.append(
-                self.attend_single(query[b], query_pos[b], feats + memory.pos[rows], feats, mask_b))
+                self.attend_single(query[b], query_pos[b], memory.feats[rows], memory.pos[rows],
+                                   mask_b))
         return torch.stack(outputs)
