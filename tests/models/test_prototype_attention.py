@@ -73,7 +73,8 @@ def test_autograd_path_equals_inference_path():
     torch.testing.assert_close(fast, slow.detach())
 
 
-def test_key_mask_blocks_exactly_outside_keys():
+@pytest.mark.parametrize('compact_below', [0.0, 1.0])  # blocked keys -inf / never scored
+def test_key_mask_blocks_exactly_outside_keys(compact_below):
     query, key, value = _qkv(3)
     gen = torch.Generator().manual_seed(0)
     key_mask = torch.rand(Q, N, generator=gen) < 0.5
@@ -85,19 +86,41 @@ def test_key_mask_blocks_exactly_outside_keys():
         torch.nn.functional.normalize(key, dim=-1),
         k,
         key_mask,
-        chunk_size=7)
+        chunk_size=7,
+        compact_below=compact_below)
     valid = torch.isfinite(scores)
+    cosine = torch.einsum('hqd,hnd->hqn', torch.nn.functional.normalize(query, dim=-1),
+                          torch.nn.functional.normalize(key, dim=-1))
     for q in range(Q):
-        allowed = set(torch.nonzero(key_mask[q]).squeeze(1).tolist())
+        allowed = torch.nonzero(key_mask[q]).squeeze(1)
         for h in range(H):
             chosen = set(index[h, q][valid[h, q]].tolist())
-            assert chosen <= allowed
-            assert len(chosen) == min(k, len(allowed))
+            best = allowed[cosine[h, q, allowed].argsort(descending=True)[:k]]
+            assert chosen == set(best.tolist())  # the highest-cosine allowed keys
     # the aggregate equals a dense softmax restricted to the allowed keys of row 0
     out, _ = prototype_attention(query, key, value, ratio=0.25, key_mask=key_mask)
     ref = dense_cosine_attention(
         query[:, :1], key[:, :3], value[:, :3], temperature=math.sqrt(H * D))
     torch.testing.assert_close(out[:, :1], ref)
+
+
+def test_fewer_selectable_keys_than_k_everywhere():
+    query, key, _ = _qkv(5)
+    key_mask = torch.zeros(Q, N, dtype=torch.bool)
+    key_mask[:, 10:12] = True
+    key_mask[1, 30] = True
+    for compact_below in (0.0, 1.0):
+        index, scores = select_prototypes(
+            torch.nn.functional.normalize(query, dim=-1),
+            torch.nn.functional.normalize(key, dim=-1),
+            5,
+            key_mask,
+            chunk_size=8,
+            compact_below=compact_below)
+        assert index.shape == scores.shape == (H, Q, 5)
+        valid = torch.isfinite(scores)
+        assert valid.sum(-1).tolist() == [[2, 3, 2, 2, 2]] * H
+        assert set(index[valid].tolist()) == {10, 11, 30}
 
 
 def test_fully_blocked_row_falls_back_to_unblocked():

@@ -1,13 +1,14 @@
 """SPOT vs SparseOcc-style masked vs plain dense cross-attention in the same head.
 
-    python tools/benchmark.py head [--dataset nus kitti] [--mode inference|train]
+    python tools/benchmark.py head [--dataset nus kitti tiny] [--mode inference|train]
         [--variants spot spot_maxpool spot_unguided masked masked_meanpool dense]
-        [--active-fraction 0.5] [--repeats 3] [--warmup 1] [--device cpu|cuda]
+        [--active-fraction 0.5] [--repeats 5] [--warmup 1] [--device cpu|cuda]
         [--scopes decoder predict] [--threads N] [--dn] [--json PATH]
 
 Every variant gets identical random sparse features (same seed): Q=100, C=192, 6 heads,
 9 layers, levels 16x16x2 / 32x32x3 (KITTI x4) / 64x64x5 (x8) and mask features 128x128x10
-(x16), each with ``--active-fraction`` of the cells active. Variants:
+(x16), each with ``--active-fraction`` of the cells active (``tiny``: 8x smaller grids, to
+smoke-test the tool). Variants:
 
 * ``spot`` (paper default): matching queries guided by their previous predicted masks,
   mean-pooled to the level (computed from mean-pooled features: no per-layer mask head);
@@ -25,15 +26,16 @@ mask logits on the 128-grid) and ``predict`` (``head.predict``: decoder + chunke
 GT resolution + class-weighted argmax); train mode times ``train_step`` (``head.loss`` +
 backward, real point counts, random GT).
 
-Timing: median wall time over ``--repeats`` after ``--warmup`` runs (``torch.cuda.synchronize``
-on CUDA); ``cpu_ms`` (median process CPU time, all threads) is printed beside it: on a shared
-machine it is the steadier number. Peak memory: on CUDA ``max_memory_allocated`` minus the
-allocation before the run. On CPU every variant runs in two subprocesses: one times it with
-the default allocator, the other measures memory with glibc ``MALLOC_MMAP_THRESHOLD_=65536``
-(large frees return to the OS, so the resident set follows the live tensors; this slows the
-allocator down, which is why it does not time): the resident-set high-water mark is reset
-before every run (``/proc/self/clear_refs`` = 5) and the peak is ``VmHWM`` after the run minus
-``VmRSS`` before; the max over repeats is reported.
+Timing: all variants of a dataset are built in one process and timed in ``--repeats`` rounds
+after ``--warmup`` ones; every round runs each variant once, in a rotated order, so a slow
+spell of a shared machine hits every variant alike (``torch.cuda.synchronize`` on CUDA). The
+median wall time is reported, with ``cpu_ms`` (median process CPU time, all threads) beside
+it. Peak memory: on CUDA ``max_memory_allocated`` minus the allocation before the run. On CPU
+every variant gets its own process with glibc ``MALLOC_MMAP_THRESHOLD_=65536`` (large frees
+return to the OS, so the resident set follows the live tensors; it slows the allocator, so
+that process does not time): the resident-set high-water mark is reset before every run
+(``/proc/self/clear_refs`` = 5) and the peak is ``VmHWM`` after the run minus ``VmRSS``
+before; the max over repeats is reported.
 JSON: ``{"<dataset>/<variant>/<scope>": {"median_ms": .., "peak_mb": .., "cpu_ms": ..}}``.
 """
 import argparse
@@ -57,6 +59,11 @@ SCALES = dict(
         levels=[(16, 16, 2), (32, 32, 4), (64, 64, 8)],
         mask=(128, 128, 16),
         num_classes=20,
+        factor=2),
+    tiny=dict(  # a smoke test of the tool itself, not a benchmark
+        levels=[(4, 4, 2), (8, 8, 3), (16, 16, 5)],
+        mask=(32, 32, 10),
+        num_classes=5,
         factor=2))
 VARIANTS = dict(
     spot=dict(cross_attn_type='spot', query_guidance='predicted', guidance_pooling='mean'),
@@ -73,11 +80,11 @@ def parse_args(argv=None) -> argparse.Namespace:
         prog='tools/benchmark.py head',
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument('--dataset', nargs='+', choices=list(SCALES), default=list(SCALES))
+    parser.add_argument('--dataset', nargs='+', choices=list(SCALES), default=['nus', 'kitti'])
     parser.add_argument('--variants', nargs='+', choices=list(VARIANTS), default=list(VARIANTS))
     parser.add_argument('--mode', choices=['inference', 'train'], default='inference')
     parser.add_argument('--active-fraction', type=float, default=0.5)
-    parser.add_argument('--repeats', type=int, default=3)
+    parser.add_argument('--repeats', type=int, default=5)
     parser.add_argument('--warmup', type=int, default=1)
     parser.add_argument('--device', choices=['cpu', 'cuda'], default='cpu')
     parser.add_argument(
@@ -88,7 +95,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument('--threads', type=int, help='torch intra-op threads (default: torch)')
     parser.add_argument('--dn', action='store_true', help='train mode: enable DN queries')
     parser.add_argument('--json', help='write the results here')
-    parser.add_argument('--worker', nargs=2, metavar=('DATASET', 'VARIANT'), help=argparse.SUPPRESS)
+    parser.add_argument(
+        '--worker', nargs=2, metavar=('DATASET', 'VARIANTS'), help=argparse.SUPPRESS)
     parser.add_argument('--measure', choices=['time', 'memory'], help=argparse.SUPPRESS)
     return parser.parse_args(argv)
 
@@ -170,78 +178,122 @@ def _proc_kb(field: str) -> int:
     raise RuntimeError(f'tools/benchmarks/head.py: no {field} in /proc/self/status')
 
 
-def measure(fn: Callable[[], None], device: str, repeats: int, warmup: int,
-            what=('time', 'memory')) -> Dict[str, float]:
-    """Median ms and/or peak MB of ``fn`` (module docstring)."""
+def _cuda_sync(device: str) -> None:
+    if device == 'cuda':
+        torch.cuda.synchronize()
+
+
+def time_interleaved(cases: Dict[str, Dict[str, Callable[[], None]]], device: str, repeats: int,
+                     warmup: int) -> Dict[str, Dict[str, dict]]:
+    """Median wall and CPU ms of every (variant, scope), timed in rounds.
+
+    Each round runs every case once, in an order rotated from round to round, so a slow spell
+    of a shared machine hits all variants alike instead of whichever ran during it.
+    """
+    order = [(variant, scope) for variant, scopes in cases.items() for scope in scopes]
+    for _ in range(warmup):
+        for variant, scope in order:
+            cases[variant][scope]()
+    times = {case: [] for case in order}
+    cpu_times = {case: [] for case in order}
+    for round_idx in range(repeats):
+        shift = round_idx % len(order)
+        for variant, scope in order[shift:] + order[:shift]:
+            _cuda_sync(device)
+            start, cpu_start = time.perf_counter(), time.process_time()
+            cases[variant][scope]()
+            _cuda_sync(device)
+            times[variant, scope].append((time.perf_counter() - start) * 1e3)
+            cpu_times[variant, scope].append((time.process_time() - cpu_start) * 1e3)
+    result = {variant: {} for variant in cases}
+    for variant, scope in order:
+        result[variant][scope] = dict(
+            median_ms=statistics.median(times[variant, scope]),
+            cpu_ms=statistics.median(cpu_times[variant, scope]))
+    return result
+
+
+def peak_memory_mb(fn: Callable[[], None], device: str, repeats: int, warmup: int) -> float:
+    """Max over ``repeats`` of the peak memory of one run above the memory before it."""
     for _ in range(warmup):
         fn()
-    times, cpu_times, peaks = [], [], []
+    peaks = []
     for _ in range(repeats):
         if device == 'cuda':
             torch.cuda.synchronize()
             torch.cuda.reset_peak_memory_stats()
             base = torch.cuda.memory_allocated()
-        elif 'memory' in what:
+        else:
             with open('/proc/self/clear_refs', 'w') as refs:
                 refs.write('5')
             base = _proc_kb('VmRSS') * 1024
-        start, cpu_start = time.perf_counter(), time.process_time()
         fn()
         if device == 'cuda':
             torch.cuda.synchronize()
             peak = torch.cuda.max_memory_allocated()
-        elif 'memory' in what:
+        else:
             peak = _proc_kb('VmHWM') * 1024
-        times.append((time.perf_counter() - start) * 1e3)
-        cpu_times.append((time.process_time() - cpu_start) * 1e3)
-        if 'memory' in what:
-            peaks.append((peak - base) / 2**20)
-    result = {}
-    if 'time' in what:
-        result.update(median_ms=statistics.median(times), cpu_ms=statistics.median(cpu_times))
-    if 'memory' in what:
-        result.update(peak_mb=max(peaks))
-    return result
+        peaks.append((peak - base) / 2**20)
+    return max(peaks)
+
+
+def build_scopes(args, dataset: str, variants: List[str]) -> Dict[str, Dict[str, Callable]]:
+    return {
+        variant: select_scopes(args, *build_case(args, dataset, variant))
+        for variant in variants
+    }
 
 
 def run_worker(args) -> None:
-    dataset, variant = args.worker
+    dataset, variants = args.worker[0], args.worker[1].split(',')
     if args.threads:
         torch.set_num_threads(args.threads)
-    case = build_case(args, dataset, variant)
-    result = {
-        scope: measure(fn, args.device, args.repeats, args.warmup, (args.measure, ))
-        for scope, fn in select_scopes(args, *case).items()
-    }
+    cases = build_scopes(args, dataset, variants)
+    if args.measure == 'time':
+        result = time_interleaved(cases, args.device, args.repeats, args.warmup)
+    else:
+        result = {
+            variant: {
+                scope: dict(peak_mb=peak_memory_mb(fn, args.device, args.repeats, args.warmup))
+                for scope, fn in scopes.items()
+            }
+            for variant, scopes in cases.items()
+        }
     print('RESULT ' + json.dumps(result))
 
 
-def _subprocess_worker(argv: List[str], dataset: str, variant: str, what: str,
-                       env: Dict[str, str]) -> Dict[str, dict]:
+def _subprocess_worker(argv: List[str], dataset: str, variants: List[str], what: str,
+                       env: Dict[str, str]) -> Dict[str, Dict[str, dict]]:
     cmd = [
-        sys.executable, '-m', 'tools.benchmarks.head', *argv, '--worker', dataset, variant,
-        '--measure', what
+        sys.executable, '-m', 'tools.benchmarks.head', *argv, '--worker', dataset,
+        ','.join(variants), '--measure', what
     ]
     root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     proc = subprocess.run(cmd, env=env, cwd=root, capture_output=True, text=True)
     lines = [line for line in proc.stdout.splitlines() if line.startswith('RESULT ')]
     if proc.returncode or not lines:
-        raise RuntimeError(f'tools/benchmarks/head.py: worker {dataset}/{variant} ({what}) '
+        raise RuntimeError(f'tools/benchmarks/head.py: worker {dataset}/{variants} ({what}) '
                            f'failed:\n{proc.stderr[-3000:]}')
     return json.loads(lines[-1][len('RESULT '):])
 
 
-def run_case(args, argv: List[str], dataset: str, variant: str) -> Dict[str, dict]:
+def run_dataset(args, argv: List[str], dataset: str) -> Dict[str, Dict[str, dict]]:
+    """{variant: {scope: {median_ms, cpu_ms, peak_mb}}} of one dataset scale."""
     if args.device == 'cuda':
-        case = build_case(args, dataset, variant)
-        return {
-            scope: measure(fn, 'cuda', args.repeats, args.warmup)
-            for scope, fn in select_scopes(args, *case).items()
-        }
-    timed = _subprocess_worker(argv, dataset, variant, 'time', dict(os.environ))
-    sized = _subprocess_worker(argv, dataset, variant, 'memory',
-                               dict(os.environ, MALLOC_MMAP_THRESHOLD_='65536'))
-    return {scope: dict(timed[scope], **sized[scope]) for scope in timed}
+        cases = build_scopes(args, dataset, args.variants)
+        results = time_interleaved(cases, 'cuda', args.repeats, args.warmup)
+        for variant, scopes in cases.items():
+            for scope, fn in scopes.items():
+                results[variant][scope]['peak_mb'] = peak_memory_mb(fn, 'cuda', args.repeats,
+                                                                    args.warmup)
+        return results
+    results = _subprocess_worker(argv, dataset, args.variants, 'time', dict(os.environ))
+    for variant in args.variants:  # one process per variant: nothing else in its heap
+        sized = _subprocess_worker(argv, dataset, [variant], 'memory',
+                                   dict(os.environ, MALLOC_MMAP_THRESHOLD_='65536'))[variant]
+        for scope, res in sized.items():
+            results[variant][scope].update(res)
+    return results
 
 
 def report(results: Dict[str, Dict[str, dict]], dataset: str) -> None:
@@ -270,7 +322,7 @@ def main(argv=None) -> dict:
           f'repeats={args.repeats} warmup={args.warmup} dn={args.dn} threads={args.threads}')
     flat = {}
     for dataset in args.dataset:
-        results = {variant: run_case(args, argv, dataset, variant) for variant in args.variants}
+        results = run_dataset(args, argv, dataset)
         report(results, dataset)
         flat.update({
             f'{dataset}/{variant}/{scope}': res

@@ -55,7 +55,7 @@ class SPOTHead(BaseModule):
         topk_ratio (float): SPOT rho. Defaults to 0.08.
         min_k (int): SPOT floor of k. Defaults to 10.
         softmax_scale (str): SPOT ``'embed_dims'`` (paper) or ``'head_dims'`` (code).
-        chunk_size (int, optional): SPOT keys scored at once. Defaults to 8192.
+        chunk_size (int, optional): SPOT keys scored at once. Defaults to 16384.
         query_guidance (str, optional): ``'predicted'`` or ``'none'`` for matching queries;
             None = ``'predicted'`` for spot / masked, ``'none'`` for dense.
         guidance_pooling (str, optional): how predicted masks reach a level, ``'mean'`` or
@@ -88,7 +88,7 @@ class SPOTHead(BaseModule):
                  topk_ratio: float = 0.08,
                  min_k: int = 10,
                  softmax_scale: str = 'embed_dims',
-                 chunk_size: Optional[int] = 8192,
+                 chunk_size: Optional[int] = 16384,
                  query_guidance: Optional[str] = None,
                  guidance_pooling: Optional[str] = None,
                  upsample_factor: int = 4,

@@ -12,7 +12,7 @@ are used as they are and the aggregation is one sparse (CSR) matrix product with
 query and head: O(H * Q * K * D) work and nothing gathered.
 
 Key masks (``True`` = the query may select this key) restrict the selection: blocked keys get
-``-inf`` through an additive bias fused into the score product. A row with no
+``-inf`` through an additive bias, shared by the heads. A row with no
 allowed key is unblocked entirely (as Mask2Former does with fully masked attention rows). When
 a row allows fewer than K keys, the surplus selected slots are marked invalid and take no part
 in the softmax.
@@ -38,13 +38,57 @@ def unblock_empty_rows(key_mask: torch.Tensor) -> torch.Tensor:
     return key_mask | empty if bool(empty.any()) else key_mask
 
 
+def allowed_columns(key_mask: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+    """The allowed columns of every row of a (Q, n) bool mask, left-aligned and padded.
+
+    Returns:
+        tuple[torch.Tensor, torch.Tensor]: columns (Q, w) long (padding 0) and their validity
+        (Q, w) bool, w = the largest number of allowed columns in a row.
+    """
+    num_rows = key_mask.shape[0]
+    counts = key_mask.sum(-1)
+    width = int(counts.max()) if num_rows else 0
+    rows, cols = torch.nonzero(key_mask, as_tuple=True)  # row-major
+    starts = counts.cumsum(0) - counts
+    flat = rows * width + torch.arange(rows.numel(), device=rows.device) - starts[rows]
+    padded = cols.new_zeros(num_rows * width).index_copy_(0, flat, cols)
+    valid = torch.zeros(num_rows * width, dtype=torch.bool, device=rows.device)
+    return padded.view(num_rows, width), valid.index_fill_(0, flat, True).view(num_rows, width)
+
+
+def _additive_mask(allowed: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
+    """0 where ``allowed``, ``-inf`` elsewhere (a lookup: faster than a masked fill)."""
+    lookup = like.new_tensor([float('-inf'), 0.0])
+    return lookup.index_select(0, allowed.flatten().long()).view(allowed.shape)
+
+
+def _chunk_candidates(query: torch.Tensor, key_t: torch.Tensor, start: int, stop: int,
+                      key_mask: Optional[torch.Tensor], compact_below: float):
+    """Scores (H, Q, w) of one key chunk and the key index of every column: (Q, w) long, or
+    None for the whole chunk in order (``start + column``)."""
+    scores = torch.bmm(query, key_t[:, :, start:stop])  # (H, Q, n)
+    if key_mask is None:
+        return scores, None
+    allowed = key_mask[:, start:stop]
+    if allowed.sum(-1).max() > compact_below * (stop - start):  # mostly allowed: mask in place
+        return scores.add_(_additive_mask(allowed, scores)), None
+    cols, valid = allowed_columns(allowed)  # blocked keys never reach the top-k
+    scores = scores.gather(-1, cols.expand(scores.shape[0], -1, -1))
+    return scores.add_(_additive_mask(valid, scores)), cols + start
+
+
 @torch.no_grad()
 def select_prototypes(query: torch.Tensor,
                       key: torch.Tensor,
                       k: int,
                       key_mask: Optional[torch.Tensor] = None,
-                      chunk_size: Optional[int] = None) -> Tuple[torch.Tensor, torch.Tensor]:
+                      chunk_size: Optional[int] = None,
+                      compact_below: float = 0.5) -> Tuple[torch.Tensor, torch.Tensor]:
     """Indices of the ``k`` highest-scoring keys per query and head (running top-k).
+
+    With a key mask, a chunk in which no query may select more than ``compact_below`` of the
+    keys passes only each query's allowed keys to the top-k (the mask is shared by the heads,
+    so the columns are found once per query); otherwise blocked keys get ``-inf``.
 
     Args:
         query (torch.Tensor): (H, Q, D) unit-norm projected queries.
@@ -53,6 +97,7 @@ def select_prototypes(query: torch.Tensor,
         key_mask (torch.Tensor, optional): (Q, N) bool, ``True`` = selectable; rows must not
             be all ``False`` (see :func:`unblock_empty_rows`). Defaults to None (all allowed).
         chunk_size (int, optional): keys scored at once. Defaults to None (all at once).
+        compact_below (float): see above; 0 never compacts, 1 always. Defaults to 0.5.
 
     Returns:
         tuple[torch.Tensor, torch.Tensor]: indices (H, Q, k) long into N (in no particular
@@ -64,28 +109,30 @@ def select_prototypes(query: torch.Tensor,
     if not 1 <= k <= num_keys:
         raise ValueError(f'prototype_attention.py: need 1 <= k <= N, got k={k}, N={num_keys}')
     chunk = num_keys if chunk_size is None else int(chunk_size)
-    bias = None  # (Q, N): 0 where selectable, -inf where blocked
-    if key_mask is not None:
-        bias = query.new_zeros(key_mask.shape).masked_fill_(~key_mask, float('-inf'))
     key_t = key.transpose(1, 2)  # (H, D, N)
     best_scores = query.new_empty(num_heads, num_queries, 0)
     best_index = torch.empty(num_heads, num_queries, 0, dtype=torch.long, device=query.device)
     for start in range(0, num_keys, chunk):
         stop = min(start + chunk, num_keys)
-        if bias is None:
-            scores = torch.bmm(query, key_t[:, :, start:stop])  # (H, Q, n)
-        else:
-            scores = torch.baddbmm(bias[None, :, start:stop], query, key_t[:, :, start:stop])
+        scores, columns = _chunk_candidates(query, key_t, start, stop, key_mask, compact_below)
+        if scores.shape[-1] == 0:  # no query may select a key of this chunk
+            continue
         kept = best_scores.shape[-1]
-        if kept:  # merge with the running selection: (H, Q, K + n)
+        if kept:  # merge with the running selection: (H, Q, K + w)
             scores = torch.cat((best_scores, scores), dim=-1)
         best_scores, pos = scores.topk(min(k, scores.shape[-1]), dim=-1, sorted=False)
         del scores  # freed before the next chunk is scored
-        if kept == 0:
-            best_index = pos + start
-        else:  # positions < kept point into the running selection, the others into the chunk
-            previous = best_index.gather(-1, pos.clamp(max=kept - 1))
-            best_index = torch.where(pos < kept, previous, pos - kept + start)  # (H, Q, K)
+        # positions >= kept point into this chunk's columns, the others into the selection
+        fresh = (pos - kept).clamp(min=0)
+        fresh = fresh + start if columns is None else columns.expand(num_heads, -1, -1).gather(
+            -1, fresh.clamp(max=columns.shape[-1] - 1))
+        best_index = fresh if kept == 0 else torch.where(
+            pos < kept, best_index.gather(-1, pos.clamp(max=kept - 1)), fresh)  # (H, Q, K)
+    missing = k - best_scores.shape[-1]
+    if missing:  # fewer than k selectable keys in every row: invalid slots
+        pad = (num_heads, num_queries, missing)
+        best_scores = torch.cat((best_scores, best_scores.new_full(pad, float('-inf'))), -1)
+        best_index = torch.cat((best_index, best_index.new_zeros(pad)), -1)
     return best_index, best_scores
 
 

@@ -34,7 +34,7 @@ class SPOTCrossAttention(nn.Module):
         min_k (int): floor of k per query and head (released code: 10). Defaults to 10.
         softmax_scale (str): ``'embed_dims'`` divides scores by sqrt(C) (paper) or
             ``'head_dims'`` by sqrt(D) (released code). Defaults to ``'embed_dims'``.
-        chunk_size (int, optional): keys scored at once during selection. Defaults to 8192.
+        chunk_size (int, optional): keys scored at once during selection. Defaults to 16384.
         dropout (float): dropout on ``o``. Defaults to 0.0.
     """
 
@@ -45,7 +45,7 @@ class SPOTCrossAttention(nn.Module):
                  topk_ratio: float = 0.08,
                  min_k: int = 10,
                  softmax_scale: str = 'embed_dims',
-                 chunk_size: Optional[int] = 8192,
+                 chunk_size: Optional[int] = 16384,
                  dropout: float = 0.0) -> None:
         super().__init__()
         if embed_dims % num_heads:
