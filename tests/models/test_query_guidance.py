@@ -72,3 +72,23 @@ def test_max_rule_needs_the_masks_and_bad_pooling_raises():
         PredictedMaskGuidance('max', grid, memories).key_mask(0, embed, None)
     with pytest.raises(ValueError, match='pooling must be one of'):
         PredictedMaskGuidance('sum', grid, memories)
+
+
+@pytest.mark.parametrize('pooling,active_cells_only', [('max', False), ('mean', False),
+                                                       ('mean', True)])
+def test_row_masks_are_the_dense_masks_at_the_active_voxels(pooling, active_cells_only):
+    grid, memories, embed, masks = _setup()
+    grid = MaskFeatureGrid.from_voxels(random_voxels(NESTED[0], 25, C, 2, seed=3))  # sparse
+    masks = [embed[b] @ grid.feats[grid.rows(b)].t() for b in range(2)]
+    guidance = PredictedMaskGuidance(pooling, grid, memories, active_cells_only)
+    empty_active_cells = 0
+    for level, memory in enumerate(memories):
+        dense = guidance.key_mask(level, embed, masks)
+        rows = guidance.row_masks(level, embed, masks)
+        occupied = _brute_force(grid, memory, masks, lambda x: x.amax(-1) * 0).any(1)  # (B, G)
+        for b in range(2):
+            cells = memory.cell_index()[memory.rows(b)]
+            assert rows[b].shape == (L, cells.numel())
+            assert torch.equal(rows[b], dense[b][:, cells])
+            empty_active_cells += int((~occupied[b, cells]).sum())
+    assert empty_active_cells > 0  # some active voxels hold no mask-grid voxel: never allowed

@@ -88,19 +88,23 @@ def test_training_step_reaches_every_parameter(cross_attn_type):
     assert not missing, missing
 
 
-def test_dn_queries_select_only_inside_their_gt_mask():
+@pytest.mark.parametrize('cross_attn_type', ['spot', 'masked'])
+def test_dn_queries_select_only_inside_their_gt_mask(cross_attn_type):
     torch.manual_seed(0)
-    head = _head('spot').train()
+    head = _head(cross_attn_type).train()
     levels, mask_features, samples = _inputs(batch=1)
     seen = []
     head.layers[0].register_forward_pre_hook(lambda mod, args: seen.append(args[3]))
     head.loss(levels, mask_features, samples)
-    key_mask = seen[0]  # (B, L, G) at level 0
     labels = torch.unique(samples[0].gt_occ[samples[0].gt_occ != 255]).long()
-    presence = class_presence_per_cell(samples[0].gt_occ, labels, LEVEL_SHAPES[0])
+    presence = class_presence_per_cell(samples[0].gt_occ, labels, LEVEL_SHAPES[0])  # (M, G)
+    key_mask = seen[0][0]  # spot: (L, N) over the level's active voxels; masked: (L, G) cells
+    if cross_attn_type == 'spot':
+        x, y, z = levels[0].coords[:, 1:].long().unbind(1)
+        presence = presence[:, (x * LEVEL_SHAPES[0][1] + y) * LEVEL_SHAPES[0][2] + z]
     num_gt = labels.numel()
-    assert torch.equal(key_mask[0, :num_gt], presence)
-    assert torch.equal(key_mask[0, num_gt:2 * num_gt], presence)  # second DN group
+    assert torch.equal(key_mask[:num_gt], presence)
+    assert torch.equal(key_mask[num_gt:2 * num_gt], presence)  # second DN group
 
 
 def test_predict_shapes_and_layer_masks():

@@ -15,7 +15,7 @@ and for DN queries from their GT masks (see ``DNQueryGenerator``). At inference 
 runs only where needed: the last set, plus every set when ``'max'`` guidance or
 ``return_layer_masks`` needs it.
 """
-from typing import Dict, List, Optional, Sequence, Tuple
+from typing import Dict, List, Optional, Sequence, Tuple, Union
 
 import torch
 from mmdet3d.registry import MODELS
@@ -35,6 +35,7 @@ CROSS_ATTN_TYPES = ('spot', 'masked', 'dense')
 DEFAULT_GUIDANCE = dict(spot='predicted', masked='predicted', dense='none')
 DEFAULT_GUIDANCE_POOLING = dict(spot='mean', masked='max', dense='max')
 Predictions = Tuple[List[torch.Tensor], List[List[torch.Tensor]], Optional[DNMeta]]
+KeyMask = Union[None, torch.Tensor, List[torch.Tensor]]
 
 
 @MODELS.register_module()
@@ -212,17 +213,34 @@ class SPOTHead(BaseModule):
 
     def _key_mask(self, layer_index: int, guidance: Optional[PredictedMaskGuidance],
                   embed: torch.Tensor, masks: Optional[List[torch.Tensor]], memory: LevelMemory,
-                  dn_guide: Optional[torch.Tensor]) -> Optional[torch.Tensor]:
-        """(B, L, G) bool cross-attention mask of one layer, or None (all allowed)."""
+                  dn_guide: Optional[torch.Tensor]) -> KeyMask:
+        """Cross-attention mask of one layer (``True`` = may attend), or None (all allowed):
+        SPOT reads B (L, N_b) masks over the level's active voxels, the dense baselines a
+        (B, L, G) mask over its cells."""
         level = layer_index % self.num_levels
-        predicted = None if guidance is None else guidance.key_mask(level, embed, masks)
-        if dn_guide is None or not self.dn_generator.guides_layer(layer_index):
+        if dn_guide is not None and not self.dn_generator.guides_layer(layer_index):
+            dn_guide = None
+        if guidance is None and dn_guide is None:
+            return None
+        rows = self.cross_attn_type == 'spot'
+        if guidance is not None:
+            predicted = (guidance.row_masks if rows else guidance.key_mask)(level, embed, masks)
+        if dn_guide is None:
             return predicted
         num_dn = dn_guide.shape[1]
-        if predicted is None:
-            batch, num_all = dn_guide.shape[0], num_dn + self.num_queries
-            predicted = dn_guide.new_ones(batch, num_all, memory.num_cells)
-        return torch.cat((dn_guide, predicted[:, num_dn:]), dim=1)
+        if not rows:
+            if guidance is None:
+                predicted = dn_guide.new_ones(dn_guide.shape[0], embed.shape[1], memory.num_cells)
+            return torch.cat((dn_guide, predicted[:, num_dn:]), dim=1)
+        cells = memory.cell_index()
+        out = []
+        for b in range(memory.batch_size):
+            dn_rows = dn_guide[b][:, cells[memory.rows(b)]]  # (D, N_b)
+            matching = (
+                predicted[b][num_dn:] if guidance is not None else dn_rows.new_ones(
+                    embed.shape[1] - num_dn, dn_rows.shape[1]))
+            out.append(torch.cat((dn_rows, matching)))
+        return out
 
     def _dn_inputs(self, batch_data_samples, memories: List[LevelMemory]):
         """DN queries, self-attention mask, meta and per-level guidance (training only)."""

@@ -33,6 +33,11 @@ GUIDANCE_POOLINGS = ('max', 'mean')
 class PredictedMaskGuidance:
     """Per-level key masks of the matching queries, built once per forward.
 
+    Two layouts: :meth:`key_mask` over a level's dense cells (B, L, G) and :meth:`row_masks`
+    over its active voxels, B (L, N_b) in the rows of the level's :class:`LevelMemory` (what
+    SPOT's selection reads). With ``active_cells_only`` the ``'mean'`` rule is evaluated only
+    at the active voxels and the row layout needs no dense intermediate.
+
     Args:
         pooling (str): ``'max'`` or ``'mean'`` (module docstring).
         grid (MaskFeatureGrid): the mask-feature voxels the masks are predicted on.
@@ -50,7 +55,8 @@ class PredictedMaskGuidance:
             raise ValueError(f'query_guidance.py: pooling must be one of {GUIDANCE_POOLINGS}, '
                              f'got {pooling!r}')
         self.pooling = pooling
-        self.num_cells = [memory.num_cells for memory in memories]
+        self.memories = memories
+        self.active_cells_only = active_cells_only
         with torch.no_grad():
             # per level, per sample: the level cell of every mask-grid voxel
             self._voxel_cells = [[
@@ -62,37 +68,40 @@ class PredictedMaskGuidance:
                 self._pooled = list(
                     zip(*[
                         self._mean_pool(grid.coords[grid.rows(b)], grid.feats[grid.rows(b)],
-                                        grid.spatial_shape, memories, b, active_cells_only)
-                        for b in range(grid.batch_size)
-                    ]))  # [level][sample] -> (cells, mean features)
+                                        grid.spatial_shape, b) for b in range(grid.batch_size)
+                    ]))  # [level][sample] -> (cells, rows or None, mean features)
 
     @property
     def needs_masks(self) -> bool:
-        """Whether :meth:`key_mask` reads the full mask logits (else the mask embeddings)."""
+        """Whether the masks are made from the full mask logits (else the mask embeddings)."""
         return self.pooling == 'max'
 
-    @staticmethod
-    def _mean_pool(coords: torch.Tensor, feats: torch.Tensor, grid_shape, memories, batch_idx: int,
-                   active_cells_only: bool) -> list:
-        """Per level, the (M_b,) cells holding mask-grid voxels of one sample and their (M_b, C)
-        mean features."""
+    def _mean_pool(self, coords: torch.Tensor, feats: torch.Tensor, grid_shape,
+                   batch_idx: int) -> list:
+        """Per level: the (M_b,) cells holding mask-grid voxels of one sample where the rule is
+        evaluated, their positions among the sample's level rows (``active_cells_only``; None
+        when they are all of them) and their (M_b, C) mean features."""
         voxels = (coords, feats, feats.new_ones(feats.shape[0]), tuple(grid_shape), 1)
-        source, pooled = voxels, [None] * len(memories)
-        for i in sorted(range(len(memories)), key=lambda i: -memories[i].num_cells):
-            memory = memories[i]
+        source, pooled = voxels, [None] * len(self.memories)
+        for i in sorted(range(len(self.memories)), key=lambda i: -self.memories[i].num_cells):
+            memory = self.memories[i]
             factor = pooling_factor(grid_shape, memory.spatial_shape)
-            src_coords, src_sums, src_counts, src_shape, src_factor = (
+            src_coords, src_sums, src_counts, src_shape, _ = (
                 source if factor % source[4] == 0 else voxels)
             cells = level_cell_index(src_coords, src_shape, memory.spatial_shape)
             sums = feats.new_zeros(memory.num_cells, feats.shape[1]).index_add_(0, cells, src_sums)
             counts = feats.new_zeros(memory.num_cells).index_add_(0, cells, src_counts)
             occupied = torch.nonzero(counts, as_tuple=True)[0]
-            if active_cells_only:
+            rows = None
+            if self.active_cells_only:
                 eval_cells = memory.cell_index()[memory.rows(batch_idx)]
-                eval_cells = eval_cells[counts[eval_cells] > 0]
+                has_voxels = counts[eval_cells] > 0
+                if not bool(has_voxels.all()):
+                    rows = torch.nonzero(has_voxels, as_tuple=True)[0]
+                    eval_cells = eval_cells[rows]
             else:
                 eval_cells = occupied
-            pooled[i] = (eval_cells, sums[eval_cells] / counts[eval_cells, None])
+            pooled[i] = (eval_cells, rows, sums[eval_cells] / counts[eval_cells, None])
             source = (torch.stack(torch.unravel_index(occupied, memory.spatial_shape), 1),
                       sums[occupied], counts[occupied], tuple(memory.spatial_shape), factor)
         return pooled
@@ -100,7 +109,7 @@ class PredictedMaskGuidance:
     @torch.no_grad()
     def key_mask(self, level: int, embed: torch.Tensor,
                  masks: Optional[List[torch.Tensor]]) -> torch.Tensor:
-        """(B, L, G) bool key mask of one level, ``True`` = may attend.
+        """(B, L, G) bool key mask of one level over its dense cells, ``True`` = may attend.
 
         Args:
             level (int): the level index.
@@ -108,7 +117,7 @@ class PredictedMaskGuidance:
             masks (list[torch.Tensor], optional): B (L, V_b) mask logits of that set; needed
                 by ``'max'`` only.
         """
-        num_cells = self.num_cells[level]
+        num_cells = self.memories[level].num_cells
         if self.pooling == 'max':
             if masks is None:
                 raise ValueError("query_guidance.py: 'max' pooling needs the mask logits")
@@ -117,6 +126,25 @@ class PredictedMaskGuidance:
                 for mask, cells in zip(masks, self._voxel_cells[level])
             ])
         allowed = embed.new_zeros(*embed.shape[:2], num_cells, dtype=torch.bool)
-        for b, (cells, pooled) in enumerate(self._pooled[level]):
+        for b, (cells, _, pooled) in enumerate(self._pooled[level]):
             allowed[b].index_copy_(1, cells, embed[b] @ pooled.t() >= 0)
         return allowed
+
+    @torch.no_grad()
+    def row_masks(self, level: int, embed: torch.Tensor,
+                  masks: Optional[List[torch.Tensor]]) -> List[torch.Tensor]:
+        """B (L, N_b) bool key masks over the level's active voxels (arguments as
+        :meth:`key_mask`)."""
+        memory = self.memories[level]
+        if self.pooling == 'max' or not self.active_cells_only:
+            dense, cells = self.key_mask(level, embed, masks), memory.cell_index()
+            return [dense[b][:, cells[memory.rows(b)]] for b in range(memory.batch_size)]
+        out = []
+        for b, (_, rows, pooled) in enumerate(self._pooled[level]):
+            allowed = embed[b] @ pooled.t() >= 0  # (L, M_b)
+            if rows is not None:  # some active voxels hold no mask-grid voxel: never allowed
+                num_rows = memory.offsets[b + 1] - memory.offsets[b]
+                allowed = allowed.new_zeros(allowed.shape[0],
+                                            num_rows).index_copy_(1, rows, allowed)
+            out.append(allowed)
+        return out

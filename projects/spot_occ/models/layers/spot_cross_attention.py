@@ -4,7 +4,7 @@ Glossary: B batch, Q queries, N active voxels of one sample at this level, G cel
 level's dense grid, H heads, D = C / H head channels, C embed channels.
 """
 import math
-from typing import Optional
+from typing import Optional, Sequence, Union
 
 import torch
 from einops import rearrange
@@ -123,24 +123,29 @@ class SPOTCrossAttention(nn.Module):
                 query: torch.Tensor,
                 query_pos: torch.Tensor,
                 memory: LevelMemory,
-                key_mask: Optional[torch.Tensor] = None) -> torch.Tensor:
+                key_mask: Union[None, torch.Tensor, Sequence[torch.Tensor]] = None) -> torch.Tensor:
         """Batch loop (samples have different numbers of active voxels).
 
         Args:
             query (torch.Tensor): (B, Q, C).
             query_pos (torch.Tensor): (B, Q, C).
             memory (LevelMemory): the level's active voxels.
-            key_mask (torch.Tensor, optional): (B, Q, G) bool over the level's dense cells,
-                ``True`` = selectable. Defaults to None.
+            key_mask (torch.Tensor | Sequence[torch.Tensor], optional): ``True`` = selectable;
+                (B, Q, G) bool over the level's dense cells, or B (Q, N_b) bool over its
+                active voxels (the rows of ``memory``). Defaults to None.
 
         Returns:
             torch.Tensor: (B, Q, C).
         """
-        cell_index = memory.cell_index() if key_mask is not None else None
+        dense_mask = isinstance(key_mask, torch.Tensor)
+        cell_index = memory.cell_index() if dense_mask else None
         outputs = []
         for b in range(query.shape[0]):
             rows = memory.rows(b)
-            mask_b = None if key_mask is None else key_mask[b][:, cell_index[rows]]  # (Q, N)
+            if key_mask is None:
+                mask_b = None
+            else:
+                mask_b = key_mask[b][:, cell_index[rows]] if dense_mask else key_mask[b]  # (Q, N)
             outputs.append(
                 self.attend_single(query[b], query_pos[b], memory.feats[rows], memory.pos[rows],
                                    mask_b))
