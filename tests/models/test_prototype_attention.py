@@ -20,6 +20,17 @@ def _qkv(seed=0):
     return [torch.randn(H, size, D, generator=gen, dtype=torch.float64) for size in (Q, N, N)]
 
 
+def _select_unit(query, key, k, key_mask, chunk_size, compact_below):
+    """select_prototypes on the normalised query and key."""
+    return select_prototypes(
+        torch.nn.functional.normalize(query, dim=-1),
+        torch.nn.functional.normalize(key, dim=-1),
+        k,
+        key_mask,
+        chunk_size=chunk_size,
+        compact_below=compact_below)
+
+
 def test_num_prototypes_ceil_and_clamp():
     assert num_prototypes(100, 0.08, min_k=1) == 8
     assert num_prototypes(101, 0.08, min_k=1) == 9  # ceil(8.08)
@@ -81,13 +92,7 @@ def test_key_mask_blocks_exactly_outside_keys(compact_below):
     key_mask[0] = False
     key_mask[0, :3] = True  # fewer allowed keys than k: the rest are invalid slots
     k = num_prototypes(N, 0.25)
-    index, scores = select_prototypes(
-        torch.nn.functional.normalize(query, dim=-1),
-        torch.nn.functional.normalize(key, dim=-1),
-        k,
-        key_mask,
-        chunk_size=7,
-        compact_below=compact_below)
+    index, scores = _select_unit(query, key, k, key_mask, 7, compact_below)
     valid = torch.isfinite(scores)
     cosine = torch.einsum('hqd,hnd->hqn', torch.nn.functional.normalize(query, dim=-1),
                           torch.nn.functional.normalize(key, dim=-1))
@@ -110,13 +115,7 @@ def test_fewer_selectable_keys_than_k_everywhere():
     key_mask[:, 10:12] = True
     key_mask[1, 30] = True
     for compact_below in (0.0, 1.0):
-        index, scores = select_prototypes(
-            torch.nn.functional.normalize(query, dim=-1),
-            torch.nn.functional.normalize(key, dim=-1),
-            5,
-            key_mask,
-            chunk_size=8,
-            compact_below=compact_below)
+        index, scores = _select_unit(query, key, 5, key_mask, 8, compact_below)
         assert index.shape == scores.shape == (H, Q, 5)
         valid = torch.isfinite(scores)
         assert valid.sum(-1).tolist() == [[2, 3, 2, 2, 2]] * H
