@@ -73,10 +73,12 @@ def _head(cross_attn_type='spot', dn=True, **kwargs):
     return MODELS.build(cfg)
 
 
-@pytest.mark.parametrize('cross_attn_type', ['spot', 'masked', 'dense'])
-def test_training_step_reaches_every_parameter(cross_attn_type):
+@pytest.mark.parametrize('cross_attn_type,pooling', [('spot', 'mean'), ('spot', 'max'),
+                                                     ('masked', 'max'), ('masked', 'mean'),
+                                                     ('dense', None)])
+def test_training_step_reaches_every_parameter(cross_attn_type, pooling):
     torch.manual_seed(0)
-    head = _head(cross_attn_type).train()
+    head = _head(cross_attn_type, guidance_pooling=pooling).train()
     levels, mask_features, samples = _inputs()
     losses = head.loss(levels, mask_features, samples)
     assert len(losses) == 4 * 3 * 2  # 4 prediction sets x (cls, mask, dice) x (match, DN)
