@@ -7,9 +7,11 @@ from einops import rearrange
 
 import projects.spot_occ  # noqa: F401
 from projects.spot_occ.models.layers import SPOTCrossAttention
-from projects.spot_occ.models.layers.prototype_attention import (dense_cosine_attention,
-                                                                 num_prototypes,
+from projects.spot_occ.models.layers.prototype_attention import (aggregate_prototypes,
+                                                                 dense_cosine_attention,
+                                                                 gather_heads, num_prototypes,
                                                                  prototype_attention,
+                                                                 score_prototypes,
                                                                  select_prototypes)
 
 H, Q, N, D = 3, 5, 37, 4
@@ -128,6 +130,25 @@ def test_fully_blocked_row_falls_back_to_unblocked():
     key_mask[2] = False
     masked, _ = prototype_attention(query, key, value, ratio=1.0, key_mask=key_mask)
     torch.testing.assert_close(masked, dense_cosine_attention(query, key, value))
+
+
+def test_gathered_products_equal_gathers_and_have_exact_gradients():
+    gen = torch.Generator().manual_seed(7)
+    vectors, table = [
+        torch.randn(H, size, D, generator=gen, dtype=torch.float64, requires_grad=True)
+        for size in (Q, N)
+    ]
+    weights = torch.randn(H, Q, 4, generator=gen, dtype=torch.float64, requires_grad=True)
+    index = torch.randint(0, N, (H, Q, 4), generator=gen)
+    index[0, 0, 1] = index[0, 0, 0]  # a repeated key accumulates its gradient
+    gathered = gather_heads(table, index)  # (H, Q, 4, D)
+    torch.testing.assert_close(
+        score_prototypes(vectors, table, index), torch.einsum('hqd,hqkd->hqk', vectors, gathered))
+    torch.testing.assert_close(
+        aggregate_prototypes(weights, table, index), torch.einsum('hqk,hqkd->hqd', weights,
+                                                                  gathered))
+    assert torch.autograd.gradcheck(score_prototypes, (vectors, table, index))
+    assert torch.autograd.gradcheck(aggregate_prototypes, (weights, table, index))
 
 
 def test_gradients_reach_query_key_value_through_selection():

@@ -7,9 +7,9 @@ K selected prototypes per query and head (``k = ceil(ratio * N)`` clamped to
 Selection runs under ``no_grad`` over key chunks with a running top-k, so peak memory is
 O(H * Q * (K + chunk)) instead of O(H * Q * N); with autograd the cosine scores of the selected
 keys are then re-computed, so gradients reach queries, keys and values through the selected
-prototypes only, and the selected values are gathered. Without autograd the selection's scores
-are used as they are and the aggregation is one sparse (CSR) matrix product with K entries per
-query and head: O(H * Q * K * D) work and nothing gathered.
+prototypes only. The aggregation is one sparse (CSR) matrix product with K entries per query
+and head: O(H * Q * K * D) work and nothing gathered. The backward of both recomputes the
+(H, Q, K, D) gathers it needs rather than keeping them for every layer.
 
 Key masks (``True`` = the query may select this key) restrict the selection: blocked keys get
 ``-inf`` through an additive bias, shared by the heads. A row with no
@@ -144,29 +144,94 @@ def gather_heads(tensor: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
     return flat.view(*index.shape, dims)
 
 
-def aggregate_prototypes(alpha: torch.Tensor, value: torch.Tensor,
-                         index: torch.Tensor) -> torch.Tensor:
-    """``v_agg[h, q] = sum_j alpha[h, q, j] * value[h, index[h, q, j]]``, (H, Q, D).
-
-    With autograd the selected values are gathered, (H, Q, K, D); without it the weights form
-    one block-diagonal CSR matrix (H * Q, H * N) with K entries per row, multiplied with the
-    stacked values (H * N, D): no gather, O(H * Q * K * D).
-    """
-    if torch.is_grad_enabled() and (alpha.requires_grad or value.requires_grad):
-        return torch.einsum('hqk,hqkd->hqd', alpha, gather_heads(value, index))
-    num_heads, num_queries, k = alpha.shape
-    num_keys, dims = value.shape[1:]
+def _sum_gathered(weights: torch.Tensor, table: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """``out[h, q] = sum_j weights[h, q, j] * table[h, index[h, q, j]]``, (H, Q, D), as one
+    block-diagonal CSR matrix (H * Q, H * N) with K entries per row times the stacked table
+    (H * N, D): nothing gathered, O(H * Q * K * D). No autograd."""
+    num_heads, num_queries, k = weights.shape
+    num_keys, dims = table.shape[1:]
     offsets = torch.arange(num_heads, device=index.device)[:, None, None] * num_keys
     rows = torch.arange(0, num_heads * num_queries * k + 1, k, device=index.device)
     with warnings.catch_warnings():  # "Sparse CSR tensor support is in beta state"
         warnings.filterwarnings('ignore', message='Sparse CSR tensor support')
-        weights = torch.sparse_csr_tensor(
+        matrix = torch.sparse_csr_tensor(
             rows, (index + offsets).flatten(),
-            alpha.flatten(),
+            weights.flatten(),
             size=(num_heads * num_queries, num_heads * num_keys),
             check_invariants=False)
-        out = weights @ value.reshape(num_heads * num_keys, dims)
+        out = matrix @ table.reshape(num_heads * num_keys, dims)
     return out.view(num_heads, num_queries, dims)
+
+
+def _dot_gathered(vectors: torch.Tensor, table: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """``out[h, q, j] = vectors[h, q] . table[h, index[h, q, j]]``, (H, Q, K). No autograd."""
+    return torch.einsum('hqd,hqkd->hqk', vectors, gather_heads(table, index))
+
+
+def _scatter_outer(weights: torch.Tensor, vectors: torch.Tensor, index: torch.Tensor,
+                   num_keys: int) -> torch.Tensor:
+    """``out[h, n] = sum over (q, j) with index[h, q, j] = n of weights[h, q, j] * vectors[h, q]``,
+    (H, N, D): the gradient of both gathers with respect to the table."""
+    num_heads, _, dims = vectors.shape
+    offsets = torch.arange(num_heads, device=index.device)[:, None, None] * num_keys
+    terms = weights[..., None] * vectors[:, :, None, :]  # (H, Q, K, D), freed on return
+    out = vectors.new_zeros(num_heads * num_keys, dims)
+    out.index_add_(0, (index + offsets).flatten(), terms.reshape(-1, dims))
+    return out.view(num_heads, num_keys, dims)
+
+
+class _SumGathered(torch.autograd.Function):
+    """:func:`_sum_gathered` with autograd that keeps no (H, Q, K, D) gather for backward."""
+
+    @staticmethod
+    def forward(ctx, weights, table, index):
+        ctx.save_for_backward(weights, table, index)
+        return _sum_gathered(weights, table, index)
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad):
+        weights, table, index = ctx.saved_tensors
+        grad_weights = _dot_gathered(grad, table, index) if ctx.needs_input_grad[0] else None
+        grad_table = (
+            _scatter_outer(weights, grad, index, table.shape[1])
+            if ctx.needs_input_grad[1] else None)
+        return grad_weights, grad_table, None
+
+
+class _DotGathered(torch.autograd.Function):
+    """:func:`_dot_gathered` with autograd that keeps no (H, Q, K, D) gather for backward."""
+
+    @staticmethod
+    def forward(ctx, vectors, table, index):
+        ctx.save_for_backward(vectors, table, index)
+        return _dot_gathered(vectors, table, index)
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad):
+        vectors, table, index = ctx.saved_tensors
+        grad_vectors = _sum_gathered(grad, table, index) if ctx.needs_input_grad[0] else None
+        grad_table = (
+            _scatter_outer(grad, vectors, index, table.shape[1])
+            if ctx.needs_input_grad[1] else None)
+        return grad_vectors, grad_table, None
+
+
+def aggregate_prototypes(alpha: torch.Tensor, value: torch.Tensor,
+                         index: torch.Tensor) -> torch.Tensor:
+    """``v_agg[h, q] = sum_j alpha[h, q, j] * value[h, index[h, q, j]]``, (H, Q, D).
+
+    One sparse (CSR) matrix product, O(H * Q * K * D), with nothing gathered; with autograd the
+    backward recomputes the gather it needs instead of keeping one per layer.
+    """
+    return _SumGathered.apply(alpha, value, index)
+
+
+def score_prototypes(query: torch.Tensor, key: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """``s[h, q, j] = query[h, q] . key[h, index[h, q, j]]``, (H, Q, K), differentiable (the
+    backward recomputes the gather instead of keeping it)."""
+    return _DotGathered.apply(query, key, index)
 
 
 def prototype_attention(query: torch.Tensor,
@@ -218,8 +283,7 @@ def prototype_attention(query: torch.Tensor,
     with_grad = torch.is_grad_enabled() and (query.requires_grad or key.requires_grad
                                              or value.requires_grad)
     if with_grad:  # re-score the selected keys with autograd
-        scores = torch.einsum('hqd,hqkd->hqk', query_unit, gather_heads(key_unit, index))
-        scores = scores.masked_fill(~valid, float('-inf'))
+        scores = score_prototypes(query_unit, key_unit, index).masked_fill(~valid, float('-inf'))
     alpha = (scores / temperature).softmax(dim=-1)  # (H, Q, K)
     return aggregate_prototypes(alpha, value, index), index  # (H, Q, D)
 

@@ -57,14 +57,14 @@ class PredictedMaskGuidance:
         self.pooling = pooling
         self.memories = memories
         self.active_cells_only = active_cells_only
+        self._voxel_cells = self._pooled = None
         with torch.no_grad():
-            # per level, per sample: the level cell of every mask-grid voxel
-            self._voxel_cells = [[
-                level_cell_index(grid.coords[grid.rows(b)], grid.spatial_shape,
-                                 memory.spatial_shape) for b in range(grid.batch_size)
-            ] for memory in memories]
-            self._pooled = None
-            if pooling == 'mean':
+            if pooling == 'max':  # per level, per sample: the level cell of every mask voxel
+                self._voxel_cells = [[
+                    level_cell_index(grid.coords[grid.rows(b)], grid.spatial_shape,
+                                     memory.spatial_shape) for b in range(grid.batch_size)
+                ] for memory in memories]
+            else:
                 self._pooled = list(
                     zip(*[
                         self._mean_pool(grid.coords[grid.rows(b)], grid.feats[grid.rows(b)],
