@@ -180,42 +180,29 @@ def _scatter_outer(weights: torch.Tensor, vectors: torch.Tensor, index: torch.Te
     return out.view(num_heads, num_keys, dims)
 
 
-class _SumGathered(torch.autograd.Function):
-    """:func:`_sum_gathered` with autograd that keeps no (H, Q, K, D) gather for backward."""
+class _GatheredProduct(torch.autograd.Function):
+    """:func:`_sum_gathered` (``kind='sum'``) or :func:`_dot_gathered` (``'dot'``) with autograd
+    that keeps no (H, Q, K, D) gather for backward. The two are adjoint: the gradient of either
+    with respect to its first argument is the other applied to the incoming gradient, and both
+    reach the table through :func:`_scatter_outer`."""
 
     @staticmethod
-    def forward(ctx, weights, table, index):
-        ctx.save_for_backward(weights, table, index)
-        return _sum_gathered(weights, table, index)
-
-    @staticmethod
-    @torch.autograd.function.once_differentiable
-    def backward(ctx, grad):
-        weights, table, index = ctx.saved_tensors
-        grad_weights = _dot_gathered(grad, table, index) if ctx.needs_input_grad[0] else None
-        grad_table = (
-            _scatter_outer(weights, grad, index, table.shape[1])
-            if ctx.needs_input_grad[1] else None)
-        return grad_weights, grad_table, None
-
-
-class _DotGathered(torch.autograd.Function):
-    """:func:`_dot_gathered` with autograd that keeps no (H, Q, K, D) gather for backward."""
-
-    @staticmethod
-    def forward(ctx, vectors, table, index):
-        ctx.save_for_backward(vectors, table, index)
-        return _dot_gathered(vectors, table, index)
+    def forward(ctx, kind, first, table, index):
+        ctx.kind = kind
+        ctx.save_for_backward(first, table, index)
+        return (_sum_gathered if kind == 'sum' else _dot_gathered)(first, table, index)
 
     @staticmethod
     @torch.autograd.function.once_differentiable
     def backward(ctx, grad):
-        vectors, table, index = ctx.saved_tensors
-        grad_vectors = _sum_gathered(grad, table, index) if ctx.needs_input_grad[0] else None
-        grad_table = (
-            _scatter_outer(grad, vectors, index, table.shape[1])
-            if ctx.needs_input_grad[1] else None)
-        return grad_vectors, grad_table, None
+        first, table, index = ctx.saved_tensors
+        adjoint = _dot_gathered if ctx.kind == 'sum' else _sum_gathered
+        grad_first = adjoint(grad, table, index) if ctx.needs_input_grad[1] else None
+        grad_table = None
+        if ctx.needs_input_grad[2]:
+            weights, vectors = (first, grad) if ctx.kind == 'sum' else (grad, first)
+            grad_table = _scatter_outer(weights, vectors, index, table.shape[1])
+        return None, grad_first, grad_table, None
 
 
 def aggregate_prototypes(alpha: torch.Tensor, value: torch.Tensor,
@@ -225,13 +212,13 @@ def aggregate_prototypes(alpha: torch.Tensor, value: torch.Tensor,
     One sparse (CSR) matrix product, O(H * Q * K * D), with nothing gathered; with autograd the
     backward recomputes the gather it needs instead of keeping one per layer.
     """
-    return _SumGathered.apply(alpha, value, index)
+    return _GatheredProduct.apply('sum', alpha, value, index)
 
 
 def score_prototypes(query: torch.Tensor, key: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
     """``s[h, q, j] = query[h, q] . key[h, index[h, q, j]]``, (H, Q, K), differentiable (the
     backward recomputes the gather instead of keeping it)."""
-    return _DotGathered.apply(query, key, index)
+    return _GatheredProduct.apply('dot', query, key, index)
 
 
 def prototype_attention(query: torch.Tensor,
