@@ -42,7 +42,6 @@ to keep the config's released CE weights).
 """
 import argparse
 import itertools
-import json
 import sys
 from typing import Iterable, Iterator, Sequence, Tuple
 
@@ -123,13 +122,6 @@ def format_table(names: Sequence[str], counts: np.ndarray, ignored: int, ce_weig
     return '\n'.join(lines)
 
 
-def write_json(path: str, content: dict) -> None:
-    """Serialise first, then write through a temporary file renamed onto ``path``."""
-    from projects.spot_occ.datasets.io import _atomic_write
-    text = json.dumps(content, indent=2).encode()
-    _atomic_write(path, lambda file: file.write(text))
-
-
 def cfg_options_line(frequencies: Sequence[float], class_weight: Sequence[float]) -> str:
     """The ``--cfg-options`` that put ``frequencies`` and ``class_weight`` into the criterion."""
     freq = ','.join(f'{f:.6g}' for f in frequencies)
@@ -194,6 +186,7 @@ def main(argv=None) -> dict:
         class_frequencies=frequencies,
         class_weight=class_weight)
     if args.out:
+        from projects.spot_occ.datasets.io import write_json
         write_json(args.out, result)
         print(f'wrote {args.out}')
     return result

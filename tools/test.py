@@ -7,7 +7,6 @@ The metric (OccupancyMetric) prints SC IoU / precision / recall, SSC mIoU and th
 table; `--out FILE` also dumps the metrics as JSON.
 """
 import argparse
-import json
 import os.path as osp
 
 from _launch import add_common_args, prepare_config
@@ -34,8 +33,8 @@ def main(argv=None):
     runner = Runner.from_cfg(cfg)
     metrics = runner.test()
     if args.out and is_main_process():
-        with open(args.out, 'w') as f:
-            json.dump({k: float(v) for k, v in metrics.items()}, f, indent=2)
+        from projects.spot_occ.datasets.io import write_json
+        write_json(args.out, {k: float(v) for k, v in metrics.items()})
     return metrics
 
 

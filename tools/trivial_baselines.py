@@ -10,7 +10,6 @@ GT is read through the config's own datasets and the occupancy-loading step of t
 so it is exactly what ``tools/test.py`` scores.
 """
 import argparse
-import json
 
 import numpy as np
 from _launch import REPO_ROOT  # noqa: F401  (puts the repo root on sys.path)
@@ -68,8 +67,8 @@ def main(argv=None):
         print(f'{name:10s} SC IoU {results[name]["SC_IoU"]:6.2f}  '
               f'SSC mIoU {results[name]["SSC_mIoU"]:6.2f}')
     if args.out:
-        with open(args.out, 'w') as f:
-            json.dump(results, f, indent=2)
+        from projects.spot_occ.datasets.io import write_json
+        write_json(args.out, results)
     return results
 
 

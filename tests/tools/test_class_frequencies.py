@@ -18,7 +18,8 @@ from mmdet3d.registry import MODELS
 from mmengine.config import Config, DictAction
 from mmengine.registry import DefaultScope
 
-from projects.spot_occ.datasets.io import load_nuscenes_occupancy, write_nuscenes_occupancy
+from projects.spot_occ.datasets.io import (load_nuscenes_occupancy, write_json,
+                                           write_nuscenes_occupancy)
 from projects.spot_occ.models.losses.point_sampling import class_point_weights
 from tests.conftest import REPO_ROOT
 from tools import make_demo_data
@@ -171,5 +172,5 @@ def test_labels_beyond_classes_and_failed_write_are_errors(tmp_path):
     out = tmp_path / 'frequencies.json'
     out.write_text('kept')
     with pytest.raises(TypeError):
-        class_frequencies.write_json(str(out), dict(counts=object()))
+        write_json(str(out), dict(counts=object()))  # what the tool writes --out with
     assert out.read_text() == 'kept' and [p.name for p in tmp_path.iterdir()] == [out.name]

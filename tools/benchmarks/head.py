@@ -330,8 +330,8 @@ def main(argv=None) -> dict:
             for scope, res in by_scope.items()
         })
     if args.json:
-        with open(args.json, 'w') as out:
-            json.dump(flat, out, indent=2)
+        from projects.spot_occ.datasets.io import write_json
+        write_json(args.json, flat)
     return flat
 
 

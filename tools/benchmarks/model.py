@@ -25,7 +25,6 @@ process' resident-set high-water mark (``resource.getrusage(RUSAGE_SELF).ru_maxr
 includes the weights, the framework and data loading, so it is not comparable to CUDA numbers.
 """
 import argparse
-import json
 import resource
 import statistics
 import time
@@ -327,6 +326,6 @@ def main(argv: Optional[Sequence[str]] = None) -> dict:
     result = run(args)
     print(format_report(result))
     if args.json:
-        with open(args.json, 'w') as file:
-            json.dump(result, file, indent=2)
+        from projects.spot_occ.datasets.io import write_json
+        write_json(args.json, result)
     return result

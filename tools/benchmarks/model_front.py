@@ -10,7 +10,6 @@ geometry), LSS voxel pooling, sparse encoder, sparse feature pyramid. Times are 
 (CPU: resident set size sampled every 2 ms; CUDA: ``max_memory_allocated``).
 """
 import argparse
-import json
 import os.path as osp
 import statistics
 import sys
@@ -188,8 +187,8 @@ def main(argv=None) -> dict:
     for key in ('active LSS voxels', 'pyramid voxels (coarse to fine, mask features)'):
         print(f'{key}: {result[key]}')
     if args.json:
-        with open(args.json, 'w') as f:
-            json.dump(result, f, indent=2)
+        from projects.spot_occ.datasets.io import write_json
+        write_json(args.json, result)
     return result
 
 

@@ -11,6 +11,7 @@ Formats (REFERENCE section 6):
 Every dense grid returned here is uint8 indexed ``[x, y, z]`` with 0 = empty, 255 = ignored.
 Glossary: R rows of a sparse file, (X, Y, Z) the dense grid shape.
 """
+import json
 import os
 import os.path as osp
 import pickle
@@ -43,6 +44,13 @@ def _atomic_write(path: str, write: Callable) -> None:
         if osp.exists(tmp_path):
             os.remove(tmp_path)
         raise
+
+
+def write_json(path: str, content) -> None:
+    """Write ``content`` as indented JSON, atomically: serialised first, then a temporary file
+    renamed onto ``path`` (a failure never leaves a half-written or clobbered file)."""
+    text = json.dumps(content, indent=2).encode()
+    _atomic_write(path, lambda file: file.write(text))
 
 
 def pack_bits(mask: np.ndarray) -> np.ndarray:
