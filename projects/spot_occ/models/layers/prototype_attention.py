@@ -38,15 +38,17 @@ def unblock_empty_rows(key_mask: torch.Tensor) -> torch.Tensor:
     return key_mask | empty if bool(empty.any()) else key_mask
 
 
-def allowed_columns(key_mask: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
-    """The allowed columns of every row of a (Q, n) bool mask, left-aligned and padded.
+def allowed_columns(key_mask: torch.Tensor,
+                    counts: Optional[torch.Tensor] = None) -> Tuple[torch.Tensor, torch.Tensor]:
+    """The allowed columns of every row of a (Q, n) bool mask, left-aligned and padded;
+    ``counts`` (Q,) are the allowed columns per row when the caller has them.
 
     Returns:
         tuple[torch.Tensor, torch.Tensor]: columns (Q, w) long (padding 0) and their validity
         (Q, w) bool, w = the largest number of allowed columns in a row.
     """
     num_rows = key_mask.shape[0]
-    counts = key_mask.sum(-1)
+    counts = key_mask.sum(-1) if counts is None else counts
     width = int(counts.max()) if num_rows else 0
     rows, cols = torch.nonzero(key_mask, as_tuple=True)  # row-major
     starts = counts.cumsum(0) - counts
@@ -70,9 +72,10 @@ def _chunk_candidates(query: torch.Tensor, key_t: torch.Tensor, start: int, stop
     if key_mask is None:
         return scores, None
     allowed = key_mask[:, start:stop]
-    if allowed.sum(-1).max() > compact_below * (stop - start):  # mostly allowed: mask in place
+    counts = allowed.sum(-1)
+    if counts.max() > compact_below * (stop - start):  # mostly allowed: mask in place
         return scores.add_(_additive_mask(allowed, scores)), None
-    cols, valid = allowed_columns(allowed)  # blocked keys never reach the top-k
+    cols, valid = allowed_columns(allowed, counts)  # blocked keys never reach the top-k
     scores = scores.gather(-1, cols.expand(scores.shape[0], -1, -1))
     return scores.add_(_additive_mask(valid, scores)), cols + start
 
