@@ -45,25 +45,85 @@ def test_transposed_upsample_raises_on_missing_parent():
                                              torch.ones(8, 2, 2), (2, 2, 2))
 
 
-@pytest.mark.parametrize('grid, levels_shape', [
-    ((128, 128, 10), [(16, 16, 2), (32, 32, 3), (64, 64, 5)]),
-    ((128, 128, 16), [(16, 16, 2), (32, 32, 4), (64, 64, 8)]),
-])
-def test_pyramid_levels_coarse_to_fine_on_encoder_sets(grid, levels_shape):
+def test_child_voxels_are_every_child_inside_the_fine_grid():
+    coarse = torch.tensor([[0, 0, 0, 0], [1, 1, 2, 1]], dtype=torch.int32)
+    children = sparse_voxel_ops.child_voxels(coarse, (2, 2, 2), (4, 6, 3))
+    expected = {(b, 2 * x + i, 2 * y + j, 2 * z + k)
+                for b, x, y, z in coarse.tolist() for i in range(2) for j in range(2)
+                for k in range(2) if 2 * z + k < 3}
+    assert children.dtype == torch.int32
+    assert len(children) == len(expected) == 12  # the second voxel's z = 3 children are cut
+    assert {tuple(c) for c in children.tolist()} == expected
+
+
+def _descendants(coords, strides_and_shapes):
+    """Brute force: the children of the children ... of a set of voxels, level by level."""
+    current = {tuple(c) for c in coords.tolist()}
+    for stride, shape in strides_and_shapes:
+        current = {(b, x * stride + i, y * stride + j, z * stride + k)
+                   for b, x, y, z in current for i in range(stride) for j in range(stride)
+                   for k in range(stride)
+                   if x * stride + i < shape[0] and y * stride + j < shape[1]
+                   and z * stride + k < shape[2]}
+    return current
+
+
+def _tiny_encoder_and_pyramid(generate_children):
     import projects.spot_occ.compat  # noqa: F401  (spconv CPU backward)
     encoder = SparseUNetEncoder(
         in_channels=8,
         channels=(8, 16, 32, 64),
         num_blocks=(1, 1, 0, 0),
         completion=(True, True, True, False))
-    pyramid = SparseFeaturePyramid(in_channels=(8, 16, 32, 64), out_channels=32, num_groups=8)
+    pyramid = SparseFeaturePyramid(
+        in_channels=(8, 16, 32, 64),
+        out_channels=32,
+        num_groups=8,
+        generate_children=generate_children)
+    return encoder, pyramid
+
+
+@pytest.mark.parametrize('generate_children', [True, False])
+@pytest.mark.parametrize('grid, levels_shape', [
+    ((128, 128, 10), [(16, 16, 2), (32, 32, 3), (64, 64, 5)]),
+    ((128, 128, 16), [(16, 16, 2), (32, 32, 4), (64, 64, 8)]),
+])
+def test_pyramid_levels_coarse_to_fine(grid, levels_shape, generate_children):
+    encoder, pyramid = _tiny_encoder_and_pyramid(generate_children)
     voxels = random_voxels(grid, 40, 8, batch_size=2)
     encoded = encoder(voxels)
     levels, mask_features = pyramid(encoded)
     assert [lvl.spatial_shape for lvl in levels] == levels_shape
     assert mask_features.spatial_shape == grid
-    for out, enc in zip(levels + [mask_features], encoded[:0:-1] + encoded[:1]):
+    outputs = levels + [mask_features]  # coarse to fine: encoder levels 3, 2, 1, 0
+    shapes = [enc.spatial_shape for enc in encoded[::-1]]
+    for depth, (out, enc) in enumerate(zip(outputs, encoded[:0:-1] + encoded[:1])):
         assert out.num_channels == 32
-        assert {tuple(c) for c in out.coords.tolist()} == {tuple(c) for c in enc.coords.tolist()}
+        out_set = {tuple(c) for c in out.coords.tolist()}
+        enc_set = {tuple(c) for c in enc.coords.tolist()}
+        if generate_children:  # every descendant of the coarsest level's voxels
+            expected = _descendants(encoded[-1].coords, [(2, s) for s in shapes[1:depth + 1]])
+            assert out_set == expected and enc_set <= out_set
+        else:
+            assert out_set == enc_set
+    if generate_children:
+        assert len(mask_features.coords) > len(encoded[0].coords)
     (sum(lvl.feats.sum() for lvl in levels) + mask_features.feats.sum()).backward()
     assert all(p.grad is not None for p in pyramid.parameters())
+
+
+def test_generated_children_read_their_parent_and_average_with_the_lateral():
+    """With one coarse voxel and one lateral voxel, the fused feature of the lateral voxel is the
+    mean of lateral and upsampled features, and of the other children the upsampled one."""
+    pyramid = SparseFeaturePyramid(
+        in_channels=(4, 4), out_channels=8, num_groups=2, num_levels_out=1)
+    coarse = SparseVoxels(torch.zeros(1, 4, dtype=torch.int32), torch.randn(1, 8), (1, 1, 1), 1)
+    fine = SparseVoxels(torch.tensor([[0, 1, 0, 1]], dtype=torch.int32), torch.randn(1, 4),
+                        (2, 2, 2), 1)
+    lateral = torch.randn(1, 8)
+    coords, feats = pyramid._fuse(coarse, fine, lateral, pyramid.upsamples[0])
+    assert len(coords) == 8
+    up = pyramid.upsamples[0](coarse, coords)
+    is_lateral = (coords == fine.coords).all(1)
+    torch.testing.assert_close(feats[is_lateral], (up[is_lateral] + lateral) / 2)
+    torch.testing.assert_close(feats[~is_lateral], up[~is_lateral])

@@ -6,6 +6,7 @@ C pyramid channels (192), (X_l, Y_l, Z_l) grid of level l.
 from typing import List, Sequence, Tuple, Union
 
 import spconv.pytorch as spconv
+import torch
 from mmdet3d.registry import MODELS
 from mmengine.model import BaseModule
 from torch import nn
@@ -13,18 +14,29 @@ from torch import nn
 from ..backbones.sparse_unet_encoder import from_sparse_tensor, to_sparse_tensor
 from ..utils.sparse_voxels import SparseVoxels
 from .sparse_transposed_upsample import SparseTransposedUpsample
+from .sparse_voxel_ops import child_voxels, lookup_voxels
 
 
 @MODELS.register_module()
 class SparseFeaturePyramid(BaseModule):
-    """FPN over sparse voxels that never leaves the encoder's active sets.
+    """FPN over sparse voxels whose coarse-to-fine path carries the coarse levels' completion
+    down to the mask grid.
 
     Per level, coarse to fine: ``lateral = ReLU(GN(Linear(encoder_l)))``; the fused feature is
-    the lateral at the coarsest level and otherwise the mean of the lateral and the transposed
-    sparse conv of the coarser fused feature, taken over the lateral's voxels (every one of
-    them has a parent, so they all coincide); the output is
+    the lateral at the coarsest level and otherwise the transposed sparse conv (kernel = stride)
+    of the coarser fused feature, averaged with the lateral where both exist; the output is
     ``ReLU(GN(SubMConv3d(fused)))``. GroupNorm runs on (V, C) features, i.e. per voxel over
     channel groups, independent of the batch.
+
+    Which voxels a finer level holds is set by ``generate_children``:
+
+    - ``True`` (default; the released code's transposed sparse conv): every child of every
+      coarser fused voxel, so whatever the encoder's completion convs grew at a coarse level
+      reaches the mask grid. Every encoder voxel of the finer level has an active parent (the
+      stride-2 down conv makes it), so the lateral's voxels are among the children.
+    - ``False``: only the encoder's voxels of that level; the transposed conv is evaluated
+      there and adds none, so the mask grid is the LSS-hit voxels plus the one-voxel growth of
+      the level-0 completion conv.
 
     Args:
         in_channels (Sequence[int]): C_l of the encoder levels, fine to coarse.
@@ -34,6 +46,8 @@ class SparseFeaturePyramid(BaseModule):
             encoder's down stride). Defaults to 2.
         num_levels_out (int): how many of the coarsest outputs are returned as ``levels``.
             Defaults to 3.
+        generate_children (bool): whether finer levels gain the children of every coarser
+            voxel (see above). Defaults to True.
         init_cfg (dict, optional): initialisation config. Defaults to None.
     """
 
@@ -44,12 +58,14 @@ class SparseFeaturePyramid(BaseModule):
                  num_groups: int = 32,
                  upsample_stride: Union[int, Sequence[int]] = 2,
                  num_levels_out: int = 3,
+                 generate_children: bool = True,
                  init_cfg: dict = None) -> None:
         super().__init__(init_cfg=init_cfg)
         if not 0 < num_levels_out < len(in_channels):
             raise ValueError(f'sparse_feature_pyramid.py: num_levels_out={num_levels_out} must '
                              f'be in [1, {len(in_channels) - 1}]')
         self.num_levels_out = num_levels_out
+        self.generate_children = generate_children
         self.laterals = nn.ModuleList(
             nn.Sequential(
                 nn.Linear(width, out_channels, bias=False), nn.GroupNorm(num_groups, out_channels),
@@ -87,10 +103,25 @@ class SparseFeaturePyramid(BaseModule):
         for level in reversed(range(len(features))):
             voxels = features[level]
             lateral = self.laterals[level](voxels.feats)  # (V_l, C)
-            if fused is not None:
-                up = self.upsamples[level](fused, voxels.coords)  # (V_l, C)
-                lateral = (lateral + up) / 2
-            fused = SparseVoxels(voxels.coords, lateral, voxels.spatial_shape, voxels.batch_size)
+            if fused is None:
+                coords, feats = voxels.coords, lateral
+            else:
+                coords, feats = self._fuse(fused, voxels, lateral, self.upsamples[level])
+            fused = SparseVoxels(coords, feats, voxels.spatial_shape, voxels.batch_size)
             outputs[level] = from_sparse_tensor(self.outputs[level](to_sparse_tensor(fused)))
         levels = outputs[1:self.num_levels_out + 1][::-1]
         return levels, outputs[0]
+
+    def _fuse(self, coarse: SparseVoxels, voxels: SparseVoxels, lateral: torch.Tensor,
+              upsample: SparseTransposedUpsample) -> Tuple[torch.Tensor, torch.Tensor]:
+        """Coords (V_f, 4) and fused features (V_f, C) of one finer level."""
+        if not self.generate_children:
+            return voxels.coords, (lateral + upsample(coarse, voxels.coords)) / 2
+        coords = child_voxels(coarse.coords, upsample.stride, voxels.spatial_shape)
+        rows, found = lookup_voxels(voxels.coords, coords, voxels.spatial_shape)
+        if not bool(found.all()):
+            raise ValueError(f'sparse_feature_pyramid.py: {int((~found).sum())} encoder voxels '
+                             'of a finer level have no active parent at the coarser level')
+        feats = upsample(coarse, coords).index_add(0, rows, lateral)  # (V_f, C)
+        count = torch.ones_like(feats[:, :1]).index_add(0, rows, torch.ones_like(lateral[:, :1]))
+        return coords, feats / count  # the mean where lateral and upsampled coincide

@@ -73,3 +73,31 @@ def transposed_upsample(coarse: SparseVoxels, fine_coords: torch.Tensor, weight:
         rows = (offsets == offset).nonzero(as_tuple=True)[0]
         out = out.index_copy(0, rows, gathered[rows] @ weight[offset])
     return out
+
+
+def child_voxels(coarse_coords: torch.Tensor, stride: Sequence[int],
+                 fine_shape: Sequence[int]) -> torch.Tensor:
+    """Every child of every coarse voxel that lies inside the fine grid.
+
+    A coarse voxel ``c`` has the ``S`` children ``c * stride + offset``, ``offset`` in
+    ``[0, stride)`` per axis; children outside ``fine_shape`` are dropped (a fine axis may be
+    shorter than ``stride`` times the coarse one). Distinct parents have distinct children, so
+    the rows are unique.
+
+    Args:
+        coarse_coords (torch.Tensor): (V_c, 4) unique ``[b, x, y, z]``.
+        stride (Sequence[int]): (s_x, s_y, s_z).
+        fine_shape (Sequence[int]): (X, Y, Z) of the fine grid.
+
+    Returns:
+        torch.Tensor: (V_f, 4) ``[b, x, y, z]`` in the dtype of ``coarse_coords``, parent-major.
+    """
+    offsets = torch.stack(
+        torch.meshgrid(*[torch.arange(int(s), device=coarse_coords.device) for s in stride],
+                       indexing='ij'), -1).view(-1, 3)  # (S, 3)
+    strides = coarse_coords.new_tensor([int(s) for s in stride])
+    xyz = coarse_coords[:, None, 1:] * strides + offsets.to(coarse_coords.dtype)  # (V_c, S, 3)
+    batch = coarse_coords[:, None, :1].expand(-1, offsets.shape[0], 1)  # (V_c, S, 1)
+    children = torch.cat((batch, xyz), -1).view(-1, 4)  # (V_c * S, 4)
+    inside = (children[:, 1:] < children.new_tensor([int(s) for s in fine_shape])).all(1)
+    return children[inside]
