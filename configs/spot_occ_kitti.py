@@ -13,7 +13,18 @@ depth_bins = (*_base_.depth_range, 0.5)  # 112 bins
 # ImageNet EfficientNet-B7 weights in mmpretrain format (download them to this path)
 efficientnet_checkpoint = 'checkpoints/efficientnet-b7_in1k.pth'
 backbone_channels = [48, 80, 224, 640, 2560]  # EfficientNet-B7 layers 2-6, strides 4-32
-# CE class weights (REFERENCE sec 4): empty, the 19 classes, then "no object"
+# Voxels per class (empty first) of the SemanticKITTI SSC training split, as published with
+# MonoScene (Cao and de Charette, CVPR 2022: `semantic_kitti_class_frequencies`). They weight
+# the mask-loss candidate points ((1 / f_c) / min(1 / f)) ** 0.25 (REFERENCE sec 4).
+class_frequencies = [
+    5.41773033e09, 1.57835390e07, 1.25136000e05, 1.18809000e05, 6.46799000e05, 8.21951000e05,
+    2.62978000e05, 2.83696000e05, 2.04750000e05, 6.16887030e07, 4.50296100e06, 4.48836500e07,
+    2.26992300e06, 5.68402180e07, 1.57196520e07, 1.58442623e08, 2.06162300e06, 3.69705220e07,
+    1.15198800e06, 3.34146000e05
+]
+# CE class weights (REFERENCE sec 4): empty, the 19 classes, then "no object"; they are
+# ln(n_0) / ln(n_c) of the counts above, to the 4 released digits (see
+# tests/test_class_statistics.py).
 class_weight = [
     1.0, 1.3523, 1.9096, 1.9181, 1.6751, 1.6457, 1.7959, 1.7851, 1.8327, 1.2495, 1.463, 1.272,
     1.5314, 1.2552, 1.3526, 1.1871, 1.5416, 1.2862, 1.6059, 1.7621, 0.1
@@ -42,6 +53,7 @@ model = dict(
     occ_head=dict(
         num_classes=_base_.num_classes,
         upsample_factor=upsample_factor,
-        criterion=dict(loss_cls=dict(class_weight=class_weight))))
+        criterion=dict(
+            class_frequencies=class_frequencies, loss_cls=dict(class_weight=class_weight))))
 
 sync_bn = 'torch'
