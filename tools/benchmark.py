@@ -3,6 +3,7 @@
     python tools/benchmark.py head  [--mode inference|train] [--active-fraction 0.5] [--json PATH]
     python tools/benchmark.py model CONFIG [--checkpoint CKPT] [--samples N] [--device cpu|cuda]
     python tools/benchmark.py model_front [--device cpu|cuda]   # image / LSS / encoder / pyramid
+    python tools/benchmark.py train_step CONFIG [--iters N] [--profile]   # one training iteration
 
 Each mode lives in tools/benchmarks/<mode>.py with a ``main(argv)``; ``--help`` after the mode
 lists its options.
@@ -12,7 +13,7 @@ import sys
 
 from _launch import REPO_ROOT  # noqa: F401  (puts the repo root on sys.path)
 
-MODES = ('head', 'model', 'model_front')
+MODES = ('head', 'model', 'model_front', 'train_step')
 
 
 def main(argv=None):

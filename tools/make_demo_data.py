@@ -1,12 +1,14 @@
 """Generate the synthetic demo datasets in the nuScenes-Occupancy and SemanticKITTI layouts.
 
     python tools/make_demo_data.py --out data/demo --num-train 8 --num-val 2 --seed 0 \
-        [--grid 128 128 16] [--img-size H W] [--format nuscenes|kitti|both]
+        [--grid 128 128 16] [--img-size H W] [--range-scale S] \
+        [--format nuscenes|kitti|both]
 
 Writes ``{out}/nuscenes`` (data root; occupancy under ``{out}/nuscenes/nuScenes-Occupancy``,
 infos ``nuscenes_occ_infos_{train,val}.pkl``) and ``{out}/kitti`` (train frames in sequence
 00, held-out frames in sequence 08), each with a ``synthetic_meta.json`` (grid, range, image
-size, class histogram). Scenes are deterministic in (seed, index); validation scenes use the
+size, class histogram). ``--range-scale`` shrinks (or grows) the x / y range of the profile
+about the LiDAR (0.5: nuScenes +-25.6 m, KITTI 25.6 m x 25.6 m). Scenes are deterministic in (seed, index); validation scenes use the
 indices after the training ones, so they never repeat a training scene.
 """
 import argparse
@@ -46,6 +48,8 @@ def parse_args(argv=None):
         nargs=2,
         metavar=('H', 'W'),
         help='image size (default: nuScenes 128 352, KITTI 128 416)')
+    parser.add_argument(
+        '--range-scale', type=float, default=1.0, help='scale of the x / y range (default 1)')
     parser.add_argument('--azimuth', type=int, default=1024, help='LiDAR azimuth steps')
     parser.add_argument('--format', choices=('nuscenes', 'kitti', 'both'), default='both')
     args = parser.parse_args(argv)
@@ -75,7 +79,13 @@ def make_dataset(dataset: str, args) -> None:
     for index, split in enumerate(splits):
         start = time.perf_counter()
         scene = generate_scene(
-            args.seed, index, dataset, args.grid, args.img_size, num_azimuth=args.azimuth)
+            args.seed,
+            index,
+            dataset,
+            args.grid,
+            args.img_size,
+            num_azimuth=args.azimuth,
+            range_scale=args.range_scale)
         generated = time.perf_counter()
         if dataset == 'nuscenes':
             timestamp = BASE_TIMESTAMP + (args.seed * 100_000 + index) * 500_000

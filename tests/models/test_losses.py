@@ -1,4 +1,6 @@
 """Sparse interpolation, point sampling, semantic inference and the set criterion's losses."""
+import numpy as np
+import pytest
 import torch
 import torch.nn.functional as F
 from mmdet3d.registry import MODELS
@@ -8,6 +10,7 @@ from projects.spot_occ.models.layers.position_encoding import grid_coords
 from projects.spot_occ.models.layers.semantic_inference import semantic_from_sparse_masks
 from projects.spot_occ.models.layers.sparse_trilinear import (dense_index_grid, interpolate_sparse,
                                                               trilinear_corners)
+from projects.spot_occ.models.losses.mask_set_criterion import MaskEmbeddings
 from projects.spot_occ.models.losses.point_sampling import (class_point_weights,
                                                             gt_voxels_to_grid_points,
                                                             sample_valid_voxels)
@@ -122,3 +125,37 @@ def test_fixed_assignment_and_perfect_prediction_losses():
     assert swapped['loss_cls'] > 1 and swapped['loss_dice'] > 1
     hungarian = criterion(cls_scores, masks, targets)
     assert all(v < 1e-3 for v in hungarian.values()), hungarian
+
+
+def test_mask_embeddings_give_the_losses_and_grads_of_their_voxel_logits():
+    """Interpolating ``embed . f_v`` at the points equals ``embed . interpolated f``: both forms
+    of the masks give the same matching, losses and gradients, with voxels left inactive."""
+    torch.manual_seed(0)
+    criterion = _criterion(class_frequencies=[0.6, 0.3, 0.1])
+    coords = grid_coords(SHAPE)[torch.randperm(int(np.prod(SHAPE)))[:20]]  # some inactive
+    gt = torch.randint(0, 3, [s * FACTOR for s in SHAPE], dtype=torch.uint8)
+    feats = torch.randn(coords.shape[0], 5)
+    targets = [criterion.build_targets(gt, coords, SHAPE, feats)]
+    cls_scores = torch.randn(1, 4, 4)
+    embed = torch.randn(4, 5, requires_grad=True)
+
+    by_embed = criterion(cls_scores, [MaskEmbeddings(embed)], targets)
+    grad_embed, = torch.autograd.grad(sum(by_embed.values()), embed)
+    by_logits = criterion(cls_scores, [embed @ feats.t()], targets)
+    grad_logits, = torch.autograd.grad(sum(by_logits.values()), embed)
+    for key in by_logits:
+        torch.testing.assert_close(by_embed[key], by_logits[key], atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(grad_embed, grad_logits, atol=1e-5, rtol=1e-5)
+    assert not targets[0].uniform.active.all()  # the check covers inactive points
+
+
+def test_mask_embeddings_need_targets_with_features():
+    criterion = _criterion()
+    coords = grid_coords(SHAPE)
+    targets = [
+        criterion.build_targets(
+            torch.zeros([s * FACTOR for s in SHAPE], dtype=torch.uint8), coords, SHAPE)
+    ]
+
+    with pytest.raises(ValueError, match='mask_feats'):
+        criterion(torch.randn(1, 4, 4), [MaskEmbeddings(torch.randn(4, 5))], targets)

@@ -6,6 +6,7 @@ image size with the real (scaled) calibration.
 
 Glossary: N cameras, (H, W) image size, (X, Y, Z) grid shape, P LiDAR points.
 """
+import dataclasses
 from dataclasses import dataclass
 from typing import List, Optional, Tuple
 
@@ -122,13 +123,27 @@ def add_label_noise(labels: np.ndarray, rng: np.random.Generator, fraction: floa
     return out
 
 
+def scaled_profile(profile: DatasetProfile, range_scale: float) -> DatasetProfile:
+    """``profile`` with its x / y range and street interval scaled about the LiDAR by
+    ``range_scale`` (> 0)."""
+    if not range_scale > 0:
+        raise ValueError(f'synthetic/world.py: range_scale must be > 0, got {range_scale}')
+    if range_scale == 1.0:
+        return profile
+    x0, y0, z0, x1, y1, z1 = profile.point_cloud_range
+    scaled = (x0 * range_scale, y0 * range_scale, z0, x1 * range_scale, y1 * range_scale, z1)
+    s_range = tuple(s * range_scale for s in profile.street_s_range)
+    return dataclasses.replace(profile, point_cloud_range=scaled, street_s_range=s_range)
+
+
 def generate_scene(seed: int,
                    index: int = 0,
                    dataset: str = 'nuscenes',
                    grid_size: Optional[Tuple[int, int, int]] = None,
                    img_size: Optional[Tuple[int, int]] = None,
                    num_azimuth: int = 1024,
-                   noise_fraction: float = 0.002) -> SyntheticScene:
+                   noise_fraction: float = 0.002,
+                   range_scale: float = 1.0) -> SyntheticScene:
     """Generate one scene.
 
     Args:
@@ -140,11 +155,13 @@ def generate_scene(seed: int,
         num_azimuth (int): LiDAR azimuth steps. Defaults to 1024.
         noise_fraction (float): fraction of occupied voxels turned into label noise.
             Defaults to 0.002.
+        range_scale (float): scales the profile's x / y range about the LiDAR, and with it the
+            along-street interval of the guaranteed objects (z stays). Defaults to 1.0.
 
     Returns:
         SyntheticScene: the scene.
     """
-    profile = get_profile(dataset)
+    profile = scaled_profile(get_profile(dataset), range_scale)
     grid = GridSpec(profile.point_cloud_range, tuple(grid_size or profile.default_grid_size))
     img_size = tuple(img_size or profile.default_img_size)
     rng = np.random.default_rng([seed, index, hash_int(dataset)])

@@ -27,7 +27,7 @@ from ..layers.level_memory import LevelMemory, MaskFeatureGrid
 from ..layers.mask_pooling import class_presence_per_cell
 from ..layers.query_guidance import GUIDANCE_POOLINGS, PredictedMaskGuidance
 from ..layers.semantic_inference import semantic_from_sparse_masks
-from ..losses.mask_set_criterion import gt_object_labels
+from ..losses.mask_set_criterion import MaskEmbeddings, gt_object_labels
 from ..utils.sparse_voxels import SparseVoxels
 from .dn_query_generator import DNMeta
 
@@ -35,6 +35,9 @@ CROSS_ATTN_TYPES = ('spot', 'masked', 'dense')
 DEFAULT_GUIDANCE = dict(spot='predicted', masked='predicted', dense='none')
 DEFAULT_GUIDANCE_POOLING = dict(spot='mean', masked='max', dense='max')
 Predictions = Tuple[List[torch.Tensor], List[List[torch.Tensor]], Optional[DNMeta]]
+# S class logits (B, L, K + 1), S mask embeddings (B, L, C), S lists of B mask logits or None, meta
+Decoded = Tuple[List[torch.Tensor], List[torch.Tensor], List[Optional[List[torch.Tensor]]],
+                Optional[DNMeta]]
 KeyMask = Union[None, torch.Tensor, List[torch.Tensor]]
 
 
@@ -257,16 +260,19 @@ class SPOTHead(BaseModule):
         ]
         return queries, attn_mask, meta, guides
 
-    def _needed_sets(self, guidance: Optional[PredictedMaskGuidance]) -> List[bool]:
-        """Which of the S prediction sets need mask logits in this mode."""
+    def _needed_sets(self, guidance: Optional[PredictedMaskGuidance], for_loss: bool) -> List[bool]:
+        """Which of the S prediction sets need mask logits on the mask-feature voxels. The loss
+        reads masks at its points from the mask embeddings, so only guidance needs them there."""
         num_sets = len(self.layers) + 1
-        every = (
-            self.training or (guidance is not None and guidance.needs_masks)
-            or self.test_cfg['return_layer_masks'])
-        return [every or i == num_sets - 1 for i in range(num_sets)]
+        every = ((self.training and not for_loss) or (guidance is not None and guidance.needs_masks)
+                 or self.test_cfg['return_layer_masks'])
+        return [every or (i == num_sets - 1 and not for_loss) for i in range(num_sets)]
 
-    def _decode(self, memories: List[LevelMemory], grid: MaskFeatureGrid,
-                batch_data_samples) -> Predictions:
+    def _decode(self,
+                memories: List[LevelMemory],
+                grid: MaskFeatureGrid,
+                batch_data_samples,
+                for_loss: bool = False) -> Decoded:
         batch = grid.batch_size
         query = self.query_feat.weight[None].expand(batch, -1, -1)  # (B, Q, C)
         query_pos = self.query_embed.weight[None].expand(batch, -1, -1)
@@ -276,20 +282,21 @@ class SPOTHead(BaseModule):
             query = torch.cat((dn_query, query), dim=1)  # (B, L, C)
             query_pos = torch.cat((torch.zeros_like(dn_query), query_pos), dim=1)
         guidance = self._guidance(grid, memories)
-        needed = self._needed_sets(guidance)
-        keep_all = self.training or self.test_cfg['return_layer_masks']
+        needed = self._needed_sets(guidance, for_loss)
+        keep_all = (self.training and not for_loss) or self.test_cfg['return_layer_masks']
         cls_scores, embed, masks = self._predict_set(query, grid, needed[0])
-        all_cls, all_masks = [cls_scores], [masks]
+        all_cls, all_embeds, all_masks = [cls_scores], [embed], [masks]
         for i, layer in enumerate(self.layers):
             level = i % self.num_levels
             key_mask = self._key_mask(i, guidance, embed, masks, memories[level], guides[level])
             query = layer(query, query_pos, memories[level], key_mask, self_attn_mask)
-            if not keep_all:  # inference: a set's masks are only needed by the next layer
+            if not keep_all:  # a set's masks are only needed by the next layer
                 all_masks[-1] = None
             cls_scores, embed, masks = self._predict_set(query, grid, needed[i + 1])
             all_cls.append(cls_scores)
+            all_embeds.append(embed)
             all_masks.append(masks)
-        return all_cls, all_masks, meta
+        return all_cls, all_embeds, all_masks, meta
 
     def forward(self,
                 levels: Sequence[SparseVoxels],
@@ -308,49 +315,55 @@ class SPOTHead(BaseModule):
             :class:`DNMeta` or None. DN queries come first.
         """
         memories, grid = self._prepare(levels, mask_features)
-        return self._decode(memories, grid, batch_data_samples)
+        all_cls, _, all_masks, meta = self._decode(memories, grid, batch_data_samples)
+        return all_cls, all_masks, meta
 
     # ----------------------------------------------------------------------- train / test
     def loss(self, levels: Sequence[SparseVoxels], mask_features: SparseVoxels,
              batch_data_samples) -> Dict[str, torch.Tensor]:
         """Forward + :meth:`loss_by_feat`."""
         memories, grid = self._prepare(levels, mask_features)
-        all_cls, all_masks, meta = self._decode(memories, grid, batch_data_samples)
-        return self.loss_by_feat(all_cls, all_masks, meta, grid, batch_data_samples)
+        all_cls, all_embeds, _, meta = self._decode(
+            memories, grid, batch_data_samples, for_loss=True)
+        return self.loss_by_feat(all_cls, all_embeds, meta, grid, batch_data_samples)
 
-    def loss_by_feat(self, all_cls: List[torch.Tensor], all_masks: List[List[torch.Tensor]],
+    def loss_by_feat(self, all_cls: List[torch.Tensor], all_embeds: List[torch.Tensor],
                      meta: Optional[DNMeta], grid: MaskFeatureGrid,
                      batch_data_samples) -> Dict[str, torch.Tensor]:
         """Matching (and DN) losses of every prediction set, equally weighted.
+
+        The masks are read at the criterion's points from the mask embeddings (B, L, C) and
+        the mask features interpolated there once per sample (``MaskEmbeddings``).
 
         Keys: ``loss_cls`` / ``loss_mask`` / ``loss_dice`` for the last set, ``d{i}.`` prefixed
         for set i (d0 = before the first layer), ``dn_`` prefixed for DN.
         """
         targets = [
             self.criterion.build_targets(
-                sample.gt_occ.to(grid.feats.device), grid.coords[grid.rows(b)], grid.spatial_shape)
-            for b, sample in enumerate(batch_data_samples)
+                sample.gt_occ.to(grid.feats.device), grid.coords[grid.rows(b)], grid.spatial_shape,
+                grid.feats[grid.rows(b)]) for b, sample in enumerate(batch_data_samples)
         ]
         num_dn = 0 if meta is None else meta.num_queries
         losses = {}
-        for i, (cls_scores, masks) in enumerate(zip(all_cls, all_masks)):
+        for i, (cls_scores, embeds) in enumerate(zip(all_cls, all_embeds)):
             prefix = '' if i == len(all_cls) - 1 else f'd{i}.'
-            matched = self.criterion(cls_scores[:, num_dn:], [m[num_dn:] for m in masks], targets)
+            matched = self.criterion(cls_scores[:, num_dn:],
+                                     [MaskEmbeddings(e[num_dn:]) for e in embeds], targets)
             losses.update({prefix + k: v for k, v in matched.items()})
             if meta is not None and (self.dn_loss_layers == 'all' or i == 0):
                 losses.update({
                     prefix + 'dn_' + k: v
-                    for k, v in self._dn_losses(cls_scores, masks, meta, targets).items()
+                    for k, v in self._dn_losses(cls_scores, embeds, meta, targets).items()
                 })
         return losses
 
-    def _dn_losses(self, cls_scores, masks, meta: DNMeta, targets) -> Dict[str, torch.Tensor]:
+    def _dn_losses(self, cls_scores, embeds, meta: DNMeta, targets) -> Dict[str, torch.Tensor]:
         num_dn = meta.num_queries
         if num_dn == 0:  # no GT object in the batch: keep the DN embedding in the graph
             zero = cls_scores.sum() * 0.0 + self.dn_generator.label_embedding.weight.sum() * 0.0
             return dict(loss_cls=zero, loss_mask=zero, loss_dice=zero)
-        return self.criterion(cls_scores[:, :num_dn], [m[:num_dn] for m in masks], targets,
-                              meta.assignments(), meta.valid)
+        return self.criterion(cls_scores[:, :num_dn], [MaskEmbeddings(e[:num_dn]) for e in embeds],
+                              targets, meta.assignments(), meta.valid)
 
     def predict(self, levels: Sequence[SparseVoxels], mask_features: SparseVoxels,
                 batch_data_samples) -> List[torch.Tensor]:
@@ -363,7 +376,7 @@ class SPOTHead(BaseModule):
             list[torch.Tensor]: B uint8 (fX, fY, fZ) label grids.
         """
         memories, grid = self._prepare(levels, mask_features)
-        all_cls, all_masks, _ = self._decode(memories, grid, batch_data_samples)
+        all_cls, _, all_masks, _ = self._decode(memories, grid, batch_data_samples)
         results = []
         for b in range(grid.batch_size):
             results.append(

@@ -14,9 +14,16 @@ compared on GT voxels drawn per sample, once per loss call (shared by all predic
 Predicted logits at GT voxel centres are the activity-normalised trilinear interpolation of the
 sparse mask-grid logits (:mod:`..layers.sparse_trilinear`); points mostly outside the active
 set get ``inactive_logit`` (empty, no gradient).
+
+Masks come in one of two forms, per sample: mask logits on the active voxels (Q, V_b), or
+:class:`MaskEmbeddings` (Q, C) when :meth:`MaskSetCriterion.build_targets` was given the mask
+features. A mask logit is the embedding dotted with the voxel feature, so interpolating the
+logits equals the embedding dotted with the interpolated feature: the second form computes
+the features at the points once per sample and the logits of every prediction set as one
+(Q, C) x (C, P) product, without the (Q, V_b) logits.
 """
 from dataclasses import dataclass
-from typing import Dict, List, Optional, Sequence, Tuple
+from typing import Dict, List, Optional, Sequence, Tuple, Union
 
 import torch
 from mmdet3d.registry import MODELS, TASK_UTILS
@@ -37,6 +44,18 @@ class PointSet:
     rows: torch.Tensor
     weights: torch.Tensor
     labels: torch.Tensor
+    feats: Optional[torch.Tensor] = None  # (P, C) interpolated mask features
+    active: Optional[torch.Tensor] = None  # (P,) bool, activity >= min_activity
+
+
+@dataclass
+class MaskEmbeddings:
+    """Mask embeddings (Q, C) of one sample, standing for the mask logits ``embed . f_v``."""
+
+    embed: torch.Tensor
+
+
+Masks = Union[torch.Tensor, MaskEmbeddings]
 
 
 @dataclass
@@ -132,13 +151,23 @@ class MaskSetCriterion(nn.Module):
         self.register_buffer('class_weight', torch.tensor(class_weight), persistent=False)
 
     def _point_set(self, flat: torch.Tensor, gt_flat: torch.Tensor, gt_shape: Sequence[int],
-                   index_grid: torch.Tensor, mask_shape: Sequence[int]) -> PointSet:
+                   index_grid: torch.Tensor, mask_shape: Sequence[int],
+                   mask_feats: Optional[torch.Tensor]) -> PointSet:
         points = gt_voxels_to_grid_points(flat, gt_shape, self.upsample_factor)
         cells, weights = trilinear_corners(points, mask_shape)
-        return PointSet(index_grid[cells], weights, gt_flat[flat].long())
+        point_set = PointSet(index_grid[cells], weights, gt_flat[flat].long())
+        if mask_feats is not None:
+            activity = (weights * (point_set.rows >= 0)).sum(-1)  # (P,)
+            point_set.active = activity >= self.min_activity
+            point_set.feats = interpolate_sparse(mask_feats.t(), point_set.rows, weights,
+                                                 self.min_activity, 0.0).t()  # (P, C)
+        return point_set
 
-    def build_targets(self, gt_occ: torch.Tensor, mask_coords: torch.Tensor,
-                      mask_shape: Sequence[int]) -> SampleTargets:
+    def build_targets(self,
+                      gt_occ: torch.Tensor,
+                      mask_coords: torch.Tensor,
+                      mask_shape: Sequence[int],
+                      mask_feats: Optional[torch.Tensor] = None) -> SampleTargets:
         """Targets of one sample.
 
         Args:
@@ -146,6 +175,8 @@ class MaskSetCriterion(nn.Module):
             mask_coords (torch.Tensor): (V_b, 3) long active mask-grid voxels, in the order of
                 the mask logits' columns.
             mask_shape (Sequence[int]): mask grid; times ``upsample_factor`` = GT grid.
+            mask_feats (torch.Tensor, optional): (V_b, C) mask features of those voxels; with
+                them the point features are computed and :class:`MaskEmbeddings` are accepted.
         """
         expected = tuple(int(s) * self.upsample_factor for s in mask_shape)
         if tuple(gt_occ.shape) != expected:
@@ -156,47 +187,59 @@ class MaskSetCriterion(nn.Module):
         draws = (sample_valid_voxels(gt_flat, self.num_matching_points),
                  sample_valid_voxels(gt_flat, self.num_candidates, self.point_weights),
                  sample_valid_voxels(gt_flat, self.num_points - self.num_uncertain))
-        sets = [self._point_set(d, gt_flat, gt_occ.shape, index_grid, mask_shape) for d in draws]
+        sets = [
+            self._point_set(d, gt_flat, gt_occ.shape, index_grid, mask_shape, mask_feats)
+            for d in draws
+        ]
         return SampleTargets(gt_object_labels(gt_occ, self.num_classes), *sets)
 
-    def _interpolate(self, logits: torch.Tensor, rows: torch.Tensor,
-                     weights: torch.Tensor) -> torch.Tensor:
-        return interpolate_sparse(logits, rows, weights, self.min_activity, self.inactive_logit)
+    def _point_logits(self,
+                      masks: Masks,
+                      points: PointSet,
+                      query_index: Optional[torch.Tensor] = None) -> torch.Tensor:
+        """(R, P) logits at ``points`` of the mask rows ``query_index`` (all when None)."""
+        if isinstance(masks, MaskEmbeddings):
+            if points.feats is None:
+                raise ValueError('mask_set_criterion.py: MaskEmbeddings need targets built with '
+                                 'build_targets(..., mask_feats=...)')
+            embed = masks.embed if query_index is None else masks.embed[query_index]
+            logits = embed @ points.feats.t()  # (R, P)
+            return torch.where(points.active, logits, logits.new_full((), self.inactive_logit))
+        rows = masks if query_index is None else masks[query_index]
+        return interpolate_sparse(rows, points.rows, points.weights, self.min_activity,
+                                  self.inactive_logit)
 
     @torch.no_grad()
-    def assign(self, cls_score: torch.Tensor, mask_logits: torch.Tensor,
-               targets: SampleTargets) -> Assignment:
+    def assign(self, cls_score: torch.Tensor, masks: Masks, targets: SampleTargets) -> Assignment:
         """Hungarian matching of one sample: (M,) query indices and (M,) GT indices."""
         empty = torch.zeros(0, dtype=torch.long, device=cls_score.device)
         if targets.labels.numel() == 0:
             return empty, empty
         points = targets.matching
-        pred = InstanceData(
-            scores=cls_score, masks=self._interpolate(mask_logits, points.rows, points.weights))
+        pred = InstanceData(scores=cls_score, masks=self._point_logits(masks, points))
         gt_masks = (points.labels[None] == targets.labels[:, None]).float()  # (G, P_m)
         gt = InstanceData(labels=targets.labels, masks=gt_masks)
         gt_inds = self.assigner.assign(pred, gt).gt_inds
         query_index = torch.nonzero(gt_inds > 0).squeeze(1)
         return query_index, gt_inds[query_index] - 1
 
-    def _mask_points(self, logits: torch.Tensor, targets: SampleTargets,
+    def _mask_points(self, masks: Masks, targets: SampleTargets, query_index: torch.Tensor,
                      gt_index: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
-        """Point logits (M, P) with grad and binary targets (M, P) of matched masks."""
-        cand = targets.candidates
-        with torch.no_grad():
-            uncertainty = -self._interpolate(logits, cand.rows, cand.weights).abs()  # (M, P_c)
-            picked = uncertainty.topk(self.num_uncertain, dim=1).indices  # (M, P_u)
-        num = logits.shape[0]
-        uni = targets.uniform
-        rows = torch.cat((cand.rows[picked], uni.rows.expand(num, -1, -1)), 1)  # (M, P, 8)
-        weights = torch.cat((cand.weights[picked], uni.weights.expand(num, -1, -1)), 1)
+        """Point logits (M, P) with grad and binary targets (M, P) of matched masks: the most
+        uncertain candidates of each mask, then the sample's uniform points."""
+        cand, uni = targets.candidates, targets.uniform
+        cand_logits = self._point_logits(masks, cand, query_index)  # (M, P_c)
+        picked = (-cand_logits.detach().abs()).topk(self.num_uncertain, dim=1).indices  # (M, P_u)
+        logits = torch.cat(
+            (cand_logits.gather(1, picked), self._point_logits(masks, uni, query_index)), 1)
+        num = query_index.numel()
         labels = torch.cat((cand.labels[picked], uni.labels.expand(num, -1)), 1)  # (M, P)
         gt = (labels == targets.labels[gt_index][:, None]).float()
-        return self._interpolate(logits, rows, weights), gt
+        return logits, gt
 
     def forward(self,
                 cls_scores: torch.Tensor,
-                mask_logits: List[torch.Tensor],
+                mask_logits: List[Masks],
                 targets: List[SampleTargets],
                 assignments: Optional[List[Assignment]] = None,
                 query_valid: Optional[torch.Tensor] = None) -> Dict[str, torch.Tensor]:
@@ -204,7 +247,8 @@ class MaskSetCriterion(nn.Module):
 
         Args:
             cls_scores (torch.Tensor): (B, Q, K + 1).
-            mask_logits (list[torch.Tensor]): B tensors (Q, V_b).
+            mask_logits (list[torch.Tensor | MaskEmbeddings]): B mask logits (Q, V_b) or
+                mask embeddings (Q, C) (see the module docstring).
             targets (list[SampleTargets]): from :meth:`build_targets`.
             assignments (list[tuple], optional): fixed (query, GT) index pairs per sample (DN);
                 None = Hungarian matching.
@@ -220,12 +264,11 @@ class MaskSetCriterion(nn.Module):
                                             dtype=torch.long)
         point_logits, point_gts = [], []
         for b in range(batch):
-            query_index, gt_index = (
-                assignments[b] if assignments is not None else self.assign(
-                    cls_scores[b].detach(), mask_logits[b].detach(), targets[b]))
+            query_index, gt_index = (assignments[b] if assignments is not None else self.assign(
+                cls_scores[b].detach(), mask_logits[b], targets[b]))  # no_grad
             class_targets[b, query_index] = targets[b].labels[gt_index]
             if query_index.numel() and targets[b].uniform.labels.numel():
-                logits, gts = self._mask_points(mask_logits[b][query_index], targets[b], gt_index)
+                logits, gts = self._mask_points(mask_logits[b], targets[b], query_index, gt_index)
                 point_logits.append(logits)
                 point_gts.append(gts)
         valid = (
@@ -239,7 +282,8 @@ class MaskSetCriterion(nn.Module):
         num_masks = sum(x.shape[0] for x in point_logits)
         num_masks = reduce_mean(cls_scores.new_tensor([float(num_masks)])).clamp(min=1).item()
         if not point_logits:
-            zero = sum(m.sum() for m in mask_logits) * 0.0
+            zero = sum(
+                (m.embed if isinstance(m, MaskEmbeddings) else m).sum() for m in mask_logits) * 0.0
             return dict(loss_cls=loss_cls, loss_mask=zero, loss_dice=zero)
         logits, gts = torch.cat(point_logits), torch.cat(point_gts)  # (M, P)
         return dict(
