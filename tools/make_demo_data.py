@@ -8,8 +8,9 @@ Writes ``{out}/nuscenes`` (data root; occupancy under ``{out}/nuscenes/nuScenes-
 infos ``nuscenes_occ_infos_{train,val}.pkl``) and ``{out}/kitti`` (train frames in sequence
 00, held-out frames in sequence 08), each with a ``synthetic_meta.json`` (grid, range, image
 size, class histogram). ``--range-scale`` shrinks (or grows) the x / y range of the profile
-about the LiDAR (0.5: nuScenes +-25.6 m, KITTI 25.6 m x 25.6 m). Scenes are deterministic in (seed, index); validation scenes use the
-indices after the training ones, so they never repeat a training scene.
+about the LiDAR (0.5: nuScenes +-25.6 m, KITTI 25.6 m x 25.6 m). Scenes are deterministic in
+(seed, index); validation scenes use the indices after the training ones, so they never
+repeat a training scene.
 """
 import argparse
 import json
