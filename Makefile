@@ -1,6 +1,7 @@
 # Two commands set everything up on a fresh machine:
 #   make test   create .venv when missing, install in the right order, run the test suite
-#   make demo   the end-to-end job on the embedded synthetic data
+#   make demo   the end-to-end job on the embedded synthetic data (nuScenes layout;
+#               make demo DATASET=kitti: the SemanticKITTI layout and its demo config)
 # A second run with nothing changed installs nothing (the stamp file below).
 
 PYTHON ?= python3
@@ -11,6 +12,8 @@ STAMP  := $(VENV)/.spot_occ_installed
 TORCH_SPEC ?= torch==2.13.0
 # mmcv compiles its ops with this many parallel jobs
 MAX_JOBS ?= $(shell nproc)
+# make demo DATASET=kitti: configs/spot_occ_kitti_demo.py into work_dirs/demo_kitti
+DATASET ?= nuscenes
 
 .PHONY: install test demo lint format clean-venv
 
@@ -41,7 +44,7 @@ format: $(STAMP)
 	$(BIN)/yapf --in-place --recursive projects tools tests configs
 
 demo: $(STAMP)
-	bash tools/demo.sh
+	DATASET=$(DATASET) bash tools/demo.sh
 
 clean-venv:
 	rm -rf $(VENV)

@@ -1,9 +1,10 @@
-"""What tools/train.py and tools/test.py share: repo-root import path, argument helpers and the
-per-machine adjustments of the distributed backend (explicit and logged, never silent)."""
+"""What the tools share: repo-root import path, argument helpers, the per-machine adjustments
+of the distributed backend (explicit and logged, never silent) and pipeline edits."""
 import argparse
 import os
 import os.path as osp
 import sys
+from typing import List
 
 from mmengine.config import DictAction
 
@@ -64,3 +65,43 @@ def prepare_config(args):
                 logger='current')
             cfg.sync_bn = None
     return cfg
+
+
+def insert_after_step(pipeline: List[dict], *, after: str, step: dict, where: str) -> List[dict]:
+    """``pipeline`` with ``step`` inserted right after its first step of type ``after``.
+
+    Args:
+        pipeline (list[dict]): the transforms of a dataset config.
+        after (str): the ``type`` of the step to insert after.
+        step (dict): the new step.
+        where (str): which pipeline this is, for the error (config file and key).
+
+    Returns:
+        list[dict]: a new list; ``pipeline`` is left as it was.
+    """
+    types = [entry['type'] for entry in pipeline]
+    if after not in types:
+        raise ValueError(f'{where}: no {after} step to insert {step["type"]} after (steps: '
+                         f'{types})')
+    index = types.index(after) + 1
+    return [*pipeline[:index], step, *pipeline[index:]]
+
+
+def flatten_test_images(cfg, config_path: str, *, value: int = 128) -> None:
+    """The no-cameras control: ``FlatImages`` after ``LoadMultiViewImages`` in the test
+    pipeline, so every camera image the model sees is flat grey ``value``.
+
+    Args:
+        cfg (Config): the loaded config, changed in place.
+        config_path (str): the config file, for the errors.
+        value (int): the grey value. Defaults to 128.
+    """
+    where = f'{config_path}: test_dataloader.dataset.pipeline'
+    dataset = cfg.test_dataloader.dataset
+    if 'pipeline' not in dataset:
+        raise ValueError(f'{where}: the test dataset ({dataset.get("type")}) has no pipeline')
+    dataset.pipeline = insert_after_step(
+        dataset.pipeline,
+        after='LoadMultiViewImages',
+        step=dict(type='FlatImages', value=value),
+        where=where)

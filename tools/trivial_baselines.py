@@ -1,27 +1,40 @@
-"""mIoU of two trivial predictors on a config's test split, the floor a trained model must beat.
+"""Scores of two trivial predictors on a config's test split, the floor a trained model must beat.
 
-    python tools/trivial_baselines.py CONFIG [--out baselines.json]
+    python tools/trivial_baselines.py CONFIG [--out baselines.json] [--cfg-options k=v ...]
 
-- ``all_empty``: every voxel predicted empty (class 0).
 - ``majority``: every voxel predicted as its most frequent valid class over the training split
   (per voxel position; ties go to the lower class id).
+- ``all_empty``: every voxel predicted empty (class 0).
 
 GT is read through the config's own datasets and the occupancy-loading step of their pipelines,
-so it is exactly what ``tools/test.py`` scores.
+so it is exactly what ``tools/test.py`` scores, and each predictor is scored by the config's own
+``test_evaluator`` (an ``OccupancyMetric``, its ``absent_class`` rule included; any submission
+output switched off). So ``--out`` holds, per predictor, the keys and numbers of the
+``metrics.json`` that ``tools/test.py --out`` writes: ``SC_IoU``, ``SC_Precision``,
+``SC_Recall``, ``SSC_mIoU`` and ``IoU_<class>`` (percent).
 """
 import argparse
+from typing import Dict, Iterator
 
 import numpy as np
 from _launch import REPO_ROOT  # noqa: F401  (puts the repo root on sys.path)
+from mmengine.config import DictAction
+
+METRIC_TYPES = ('OccupancyMetric', 'mmdet3d.OccupancyMetric')
 
 
-def gt_grids(dataset_cfg):
-    """Yield the uint8 GT grids of a dataset config, loaded by its LoadOccupancyGT step."""
+def gt_dataset(dataset_cfg):
+    """The dataset of ``dataset_cfg`` with its pipeline cut down to the LoadOccupancyGT step."""
     from mmdet3d.registry import DATASETS
     steps = [step for step in dataset_cfg['pipeline'] if step['type'] == 'LoadOccupancyGT']
     if not steps:
         raise ValueError('the dataset pipeline has no LoadOccupancyGT step')
-    dataset = DATASETS.build(dict(dataset_cfg, pipeline=steps, test_mode=True))
+    return DATASETS.build(dict(dataset_cfg, pipeline=steps, test_mode=True))
+
+
+def gt_grids(dataset_cfg) -> Iterator[np.ndarray]:
+    """Yield the uint8 GT grids of a dataset config, loaded by its LoadOccupancyGT step."""
+    dataset = gt_dataset(dataset_cfg)
     for index in range(len(dataset)):
         yield np.asarray(dataset[index]['gt_occ'], dtype=np.uint8)
 
@@ -39,33 +52,60 @@ def majority_grid(grids, num_classes: int, ignore_index: int = 255) -> np.ndarra
     return counts.argmax(axis=-1).astype(np.uint8)
 
 
-def main(argv=None):
+def occupancy_metric_cfg(evaluator_cfg, config_path: str) -> dict:
+    """The one OccupancyMetric of a ``test_evaluator`` (a dict or a list), scoring only."""
+    evaluators = evaluator_cfg if isinstance(evaluator_cfg, (list, tuple)) else [evaluator_cfg]
+    found = [dict(e) for e in evaluators if e.get('type') in METRIC_TYPES]
+    if len(found) != 1:
+        raise ValueError(f'{config_path}: test_evaluator needs exactly one OccupancyMetric, got '
+                         f'{[e.get("type") for e in evaluators]}')
+    return dict(found[0], submission_dir=None, submission_format=None, format_only=False)
+
+
+def build_metric(metric_cfg: dict, dataset_meta: dict):
+    """An OccupancyMetric from ``metric_cfg`` (``occupancy_metric_cfg``), its class names
+    defaulting to ``dataset_meta``'s (the test dataset's metainfo), as in a test loop."""
+    from mmdet3d.registry import METRICS
+    metric = METRICS.build(metric_cfg)
+    metric.dataset_meta = dataset_meta
+    return metric
+
+
+def metric_scores(metric) -> Dict[str, float]:
+    """The metric's output over the samples it processed, as ``tools/test.py --out`` writes it."""
+    return {key: float(value) for key, value in metric.evaluate(len(metric.results)).items()}
+
+
+def main(argv=None) -> Dict[str, Dict[str, float]]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('config')
-    parser.add_argument('--out', help='write {baseline: scores} as JSON')
+    parser.add_argument('--out', help='write {predictor: metrics} as JSON')
+    parser.add_argument('--cfg-options', nargs='+', action=DictAction, default={})
     args = parser.parse_args(argv)
 
     from mmengine.config import Config
     from mmengine.registry import init_default_scope
 
-    import projects.spot_occ  # noqa: F401  (registers the datasets and transforms)
-    from projects.spot_occ.evaluation.functional import confusion_matrix, ssc_scores
+    import projects.spot_occ  # noqa: F401  (registers the datasets, transforms and metric)
 
     cfg = Config.fromfile(args.config)
+    cfg.merge_from_dict(args.cfg_options)
     init_default_scope(cfg.get('default_scope', 'mmdet3d'))
-    num_classes = cfg.num_classes
-    majority = majority_grid(gt_grids(cfg.train_dataloader.dataset), num_classes)
-    confusion = dict(all_empty=0, majority=0)
-    for gt in gt_grids(cfg.test_dataloader.dataset):
-        confusion['all_empty'] = confusion['all_empty'] + confusion_matrix(
-            np.zeros_like(gt), gt, num_classes)
-        confusion['majority'] = confusion['majority'] + confusion_matrix(majority, gt, num_classes)
+    metric_cfg = occupancy_metric_cfg(cfg.test_evaluator, args.config)
+    majority = majority_grid(gt_grids(cfg.train_dataloader.dataset), cfg.num_classes)
+    test_set = gt_dataset(cfg.test_dataloader.dataset)
+    predictors = dict(majority=lambda gt: majority, all_empty=np.zeros_like)
+    metrics = {name: build_metric(metric_cfg, test_set.metainfo) for name in predictors}
+    for index in range(len(test_set)):
+        gt = np.asarray(test_set[index]['gt_occ'], dtype=np.uint8)  # (X, Y, Z)
+        for name, predict in predictors.items():
+            metrics[name].process({}, [dict(pred_occ=predict(gt), gt_occ=gt)])
     results = {}
-    for name, matrix in confusion.items():
-        scores = ssc_scores(matrix)
-        results[name] = dict(SC_IoU=100 * scores['iou'], SSC_mIoU=100 * scores['miou'])
-        print(f'{name:10s} SC IoU {results[name]["SC_IoU"]:6.2f}  '
-              f'SSC mIoU {results[name]["SSC_mIoU"]:6.2f}')
+    for name, metric in metrics.items():
+        print(f'{name}:')  # the metric logs its table
+        results[name] = metric_scores(metric)
+    for name, scores in results.items():
+        print(f'{name:10s} SC IoU {scores["SC_IoU"]:6.2f}  SSC mIoU {scores["SSC_mIoU"]:6.2f}')
     if args.out:
         from projects.spot_occ.datasets.io import write_json
         write_json(args.out, results)

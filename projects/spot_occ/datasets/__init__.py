@@ -7,12 +7,12 @@ from .io import (load_nuscenes_occupancy, load_points, load_semantickitti_voxels
                  write_semantickitti_prediction)
 from .nuscenes_occ_dataset import NuScenesOccDataset
 from .semantickitti_occ_dataset import SemanticKittiOccDataset
-from .transforms import (BEVAugmentation, ImageAugmentation, LoadDepthFromPoints,
+from .transforms import (BEVAugmentation, FlatImages, ImageAugmentation, LoadDepthFromPoints,
                          LoadMultiViewImages, LoadOccupancyGT, PackOccInputs)
 
 __all__ = [
     'NuScenesOccDataset', 'SemanticKittiOccDataset', 'LoadMultiViewImages', 'ImageAugmentation',
-    'BEVAugmentation', 'LoadOccupancyGT', 'LoadDepthFromPoints', 'PackOccInputs',
+    'BEVAugmentation', 'LoadOccupancyGT', 'LoadDepthFromPoints', 'PackOccInputs', 'FlatImages',
     'load_nuscenes_occupancy', 'write_nuscenes_occupancy', 'load_semantickitti_voxels',
     'write_semantickitti_prediction', 'read_kitti_calib', 'load_points', 'pack_bits', 'unpack_bits',
     'majority_vote', 'IGNORE_INDEX', 'NUSCENES_OCC_CLASSES', 'KITTI_OCC_CLASSES',
