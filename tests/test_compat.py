@@ -82,3 +82,31 @@ def test_nccl_without_cuda_is_a_clear_error(monkeypatch):
     monkeypatch.setenv('LOCAL_RANK', '0')
     with pytest.raises(RuntimeError, match='gloo'):
         _init_dist_pytorch('nccl')
+
+
+def test_spconv_cpu_convs_are_exact_with_several_threads():
+    """spconv's CPU scatter-adds race with more than one thread; compat runs them on one."""
+    spconv = pytest.importorskip('spconv.pytorch', reason='spconv is installed with the project')
+    import projects.spot_occ.compat  # noqa: F401
+    from tests.models.sparse_inputs import random_voxels
+    voxels = random_voxels((9, 8, 5), 300, 4, batch_size=2)
+    torch.manual_seed(0)
+    conv = spconv.SubMConv3d(4, 6, 3, padding=1, bias=False)
+    threads = torch.get_num_threads()
+
+    def run(num_threads):
+        torch.set_num_threads(num_threads)
+        feats = voxels.feats.clone().requires_grad_()
+        out = conv(spconv.SparseConvTensor(feats, voxels.coords, list(voxels.spatial_shape), 2))
+        (out.features *
+         torch.arange(out.features.numel()).view_as(out.features).sin()).sum().backward()
+        return out.features.detach(), feats.grad
+
+    try:
+        reference = run(1)
+        for _ in range(5):
+            for got, want in zip(run(2), reference):
+                torch.testing.assert_close(got, want, atol=1e-5, rtol=1e-5)
+    finally:
+        torch.set_num_threads(threads)
+    assert torch.get_num_threads() == threads

@@ -22,6 +22,7 @@ import os.path as osp
 import torch
 
 _APPLIED = False
+SPCONV_RACY_CPU_OPS = ('indice_conv', 'indice_conv_backward')
 
 
 def _cuda_usable() -> bool:
@@ -36,7 +37,8 @@ def guarded_current_stream() -> int:
 
 
 def patch_spconv() -> bool:
-    """Replace spconv's ``get_current_stream`` in every module that imported it.
+    """Replace spconv's ``get_current_stream`` in every module that imported it, and run its
+    CPU ``indice_conv_backward`` on one thread (:func:`single_threaded_on_cpu`).
 
     Returns:
         bool: False when spconv is not installed (nothing to patch).
@@ -46,10 +48,40 @@ def patch_spconv() -> bool:
     except ImportError:
         return False
     import sys
+
+    from spconv.pytorch import ops
     for name, module in list(sys.modules.items()):
         if name.startswith('spconv.pytorch') and hasattr(module, 'get_current_stream'):
             module.get_current_stream = guarded_current_stream
+    for name in SPCONV_RACY_CPU_OPS:
+        if not getattr(getattr(ops, name), 'spot_occ_single_threaded', False):
+            setattr(ops, name, single_threaded_on_cpu(getattr(ops, name)))
     return True
+
+
+def single_threaded_on_cpu(function):
+    """``function(features, ...)`` run with one intra-op thread when ``features`` is on CPU.
+
+    spconv 2.3.8's CPU ``indice_conv`` and ``indice_conv_backward`` scatter-add the output
+    (forward) and the input gradient (backward) from several threads without synchronisation:
+    with more than one thread a few rows come out wrong, differently from run to run; with one
+    they are exact (tests/test_compat.py).
+    """
+    import functools
+
+    @functools.wraps(function)
+    def wrapper(features, *args, **kwargs):
+        threads = torch.get_num_threads()
+        if features.is_cuda or threads == 1:
+            return function(features, *args, **kwargs)
+        torch.set_num_threads(1)
+        try:
+            return function(features, *args, **kwargs)
+        finally:
+            torch.set_num_threads(threads)
+
+    wrapper.spot_occ_single_threaded = True
+    return wrapper
 
 
 def load_local_checkpoint(filename: str, map_location=None):

@@ -5,6 +5,8 @@ Glossary: V active voxels, C channels.
 import spconv.pytorch as spconv
 from torch import nn
 
+from ..utils import sparse_conv
+
 
 def sparse_conv_bn_relu(conv: spconv.SparseModule,
                         channels: int,
@@ -34,10 +36,11 @@ class SparseResidualBlock(spconv.SparseModule):
     def __init__(self, channels: int, indice_key: str, eps: float = 1e-3) -> None:
         super().__init__()
         self.conv1 = sparse_conv_bn_relu(
-            spconv.SubMConv3d(channels, channels, 3, padding=1, bias=False, indice_key=indice_key),
-            channels, eps)
+            sparse_conv.SubMConv3d(
+                channels, channels, 3, padding=1, bias=False, indice_key=indice_key), channels, eps)
         self.conv2 = spconv.SparseSequential(
-            spconv.SubMConv3d(channels, channels, 3, padding=1, bias=False, indice_key=indice_key),
+            sparse_conv.SubMConv3d(
+                channels, channels, 3, padding=1, bias=False, indice_key=indice_key),
             nn.BatchNorm1d(channels, eps=eps))
 
     def forward(self, x: spconv.SparseConvTensor) -> spconv.SparseConvTensor:

@@ -9,6 +9,7 @@ import spconv.pytorch as spconv
 from mmdet3d.registry import MODELS
 from mmengine.model import BaseModule
 
+from ..utils import sparse_conv
 from ..utils.sparse_voxels import SparseVoxels
 from .sparse_residual_block import SparseResidualBlock, sparse_conv_bn_relu
 
@@ -83,15 +84,16 @@ class SparseUNetEncoder(BaseModule):
         if level > 0:
             layers.append(
                 sparse_conv_bn_relu(
-                    spconv.SparseConv3d(in_width, width, bias=False, **down), width, eps))
+                    sparse_conv.SparseConv3d(in_width, width, bias=False, **down), width, eps))
         elif in_width != width:  # a 1x1x1 projection of the LSS features
             layers.append(
-                sparse_conv_bn_relu(spconv.SubMConv3d(in_width, width, 1, bias=False), width, eps))
+                sparse_conv_bn_relu(
+                    sparse_conv.SubMConv3d(in_width, width, 1, bias=False), width, eps))
         layers += [SparseResidualBlock(width, f'subm{level}', eps) for _ in range(num_blocks)]
         if complete:
             layers.append(
                 sparse_conv_bn_relu(
-                    spconv.SparseConv3d(width, width, 3, padding=1, bias=False), width, eps))
+                    sparse_conv.SparseConv3d(width, width, 3, padding=1, bias=False), width, eps))
         return layers
 
     def forward(self, voxels: SparseVoxels) -> List[SparseVoxels]:

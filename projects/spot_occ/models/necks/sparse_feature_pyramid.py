@@ -12,6 +12,7 @@ from mmengine.model import BaseModule
 from torch import nn
 
 from ..backbones.sparse_unet_encoder import from_sparse_tensor, to_sparse_tensor
+from ..utils import sparse_conv
 from ..utils.sparse_voxels import SparseVoxels
 from .sparse_transposed_upsample import SparseTransposedUpsample
 from .sparse_voxel_ops import child_voxels, lookup_voxels
@@ -75,7 +76,7 @@ class SparseFeaturePyramid(BaseModule):
             for _ in range(len(in_channels) - 1))
         self.outputs = nn.ModuleList(
             spconv.SparseSequential(
-                spconv.SubMConv3d(
+                sparse_conv.SubMConv3d(
                     out_channels,
                     out_channels,
                     3,

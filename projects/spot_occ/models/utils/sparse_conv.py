@@ -1,0 +1,91 @@
+"""spconv convolutions that run as dense convolutions on CPU when the grid is dense enough.
+
+Glossary: B batch, V active voxels, V' output voxels, C_in / C_out channels, (X, Y, Z) grid,
+k kernel size, s stride, p padding.
+
+A sparse convolution is the dense convolution of the zero-filled grid, read at the output's
+active voxels: a submanifold conv at the input's voxels, a regular conv at every output cell
+whose receptive field holds an active input (the max-pool of the 0/1 occupancy with the
+conv's kernel, stride and padding). On CPU spconv runs a gather-GEMM-scatter per kernel offset
+that is several times slower per voxel than PyTorch's dense ``conv3d`` (measured by
+``tools/benchmark.py train_step``: the sparse U-Net dominated the demo step), so when the share
+of active cells is at least ``dense_threshold`` these modules scatter to the dense grid, run
+``F.conv3d`` and gather back: the same result up to float rounding (tested against spconv),
+the same weights and state dict. On CUDA, and on sparse grids, spconv runs as it is.
+"""
+from typing import Optional
+
+import spconv.pytorch as spconv
+import torch
+import torch.nn.functional as F
+
+DENSE_THRESHOLD = 0.25  # share of active cells from which the dense path runs on CPU
+
+
+def active_share(x: spconv.SparseConvTensor) -> float:
+    """V / (B * X * Y * Z) of a sparse tensor."""
+    cells = x.batch_size * int(torch.tensor(x.spatial_shape).prod())
+    return x.indices.shape[0] / max(cells, 1)
+
+
+def _scatter_dense(x: spconv.SparseConvTensor) -> torch.Tensor:
+    """(B, C, X, Y, Z) zero-filled grid of the features (differentiable)."""
+    b, i, j, k = x.indices.long().unbind(1)
+    dense = x.features.new_zeros(x.batch_size, *x.spatial_shape, x.features.shape[1])
+    dense = dense.index_put((b, i, j, k), x.features)  # (B, X, Y, Z, C)
+    return dense.permute(0, 4, 1, 2, 3)
+
+
+def dense_sparse_conv(conv: spconv.conv.SparseConvolution,
+                      x: spconv.SparseConvTensor) -> spconv.SparseConvTensor:
+    """Run a spconv 3D convolution (submanifold or regular, not transposed) densely.
+
+    Args:
+        conv (SparseConvolution): its weight (C_out, kx, ky, kz, C_in), bias, stride, padding.
+        x (SparseConvTensor): (V, C_in) input.
+
+    Returns:
+        SparseConvTensor: (V', C_out) on the voxels spconv would produce (a submanifold conv
+        keeps ``x.indices`` in their order; a regular conv's voxels are in C order).
+    """
+    weight = conv.weight.permute(0, 4, 1, 2, 3)  # (C_out, C_in, kx, ky, kz)
+    kernel = tuple(int(k) for k in conv.kernel_size)
+    stride = (1, 1, 1) if conv.subm else tuple(int(s) for s in conv.stride)
+    padding = tuple(k // 2 for k in kernel) if conv.subm else tuple(int(p) for p in conv.padding)
+    out = F.conv3d(_scatter_dense(x), weight, conv.bias, stride, padding)  # (B, C_out, X', Y', Z')
+    if conv.subm:
+        indices = x.indices
+    else:
+        occupancy = x.features.new_zeros(x.batch_size, 1, *x.spatial_shape)
+        b, i, j, k = x.indices.long().unbind(1)
+        occupancy[b, 0, i, j, k] = 1.0
+        reached = F.max_pool3d(occupancy, kernel, stride, padding)[:, 0] > 0  # (B, X', Y', Z')
+        indices = torch.nonzero(reached).to(x.indices.dtype)  # (V', 4) [b, x, y, z]
+    b, i, j, k = indices.long().unbind(1)
+    feats = out.permute(0, 2, 3, 4, 1)[b, i, j, k]  # (V', C_out)
+    result = spconv.SparseConvTensor(feats, indices, list(out.shape[2:]), x.batch_size)
+    if conv.subm:  # the same voxels: spconv's cached pairs stay valid for later convs
+        result.indice_dict = x.indice_dict
+    return result
+
+
+class _DenseOnCPU:
+    """Mixin: the dense path of :func:`dense_sparse_conv` on CPU for dense enough inputs."""
+
+    dense_threshold: Optional[float] = DENSE_THRESHOLD
+
+    def forward(self, x: spconv.SparseConvTensor) -> spconv.SparseConvTensor:
+        if (self.dense_threshold is None or x.features.is_cuda or self.dilation != [1, 1, 1]
+                or active_share(x) < self.dense_threshold):
+            return super().forward(x)
+        return dense_sparse_conv(self, x)
+
+
+class SubMConv3d(_DenseOnCPU, spconv.SubMConv3d):
+    """``spconv.SubMConv3d`` that runs densely on CPU when at least ``dense_threshold`` of the
+    cells are active (module docstring); same arguments and weights."""
+
+
+class SparseConv3d(_DenseOnCPU, spconv.SparseConv3d):
+    """``spconv.SparseConv3d`` that runs densely on CPU when at least ``dense_threshold`` of
+    the cells are active (module docstring); same arguments and weights."""

@@ -1,0 +1,62 @@
+"""The dense CPU path of the sparse convolutions equals spconv's own (values, voxels, grads)."""
+import pytest
+import torch
+
+spconv = pytest.importorskip('spconv.pytorch', reason='spconv is needed for the sparse convs')
+
+import projects.spot_occ.compat  # noqa: F401,E402  (spconv CPU backward)
+from projects.spot_occ.models.utils import sparse_conv  # noqa: E402
+from tests.models.sparse_inputs import random_voxels  # noqa: E402
+
+
+def _by_voxel(tensor):
+    """Features sorted by linear voxel id, and the sorted ids."""
+    b, x, y, z = tensor.indices.long().unbind(1)
+    size_x, size_y, size_z = tensor.spatial_shape
+    ids = ((b * size_x + x) * size_y + y) * size_z + z
+    order = torch.argsort(ids)
+    return tensor.features[order], ids[order]
+
+
+@pytest.mark.parametrize('kind, kwargs', [
+    ('SubMConv3d', dict(kernel_size=3, padding=1)),
+    ('SparseConv3d', dict(kernel_size=3, padding=1)),
+    ('SparseConv3d', dict(kernel_size=3, stride=2, padding=1)),
+    ('SparseConv3d', dict(kernel_size=(3, 3, 1), stride=(2, 2, 1), padding=(1, 1, 0))),
+])
+@pytest.mark.parametrize('num_voxels', [30, 300])
+def test_dense_path_equals_spconv(kind, kwargs, num_voxels):
+    torch.manual_seed(0)
+    voxels = random_voxels((9, 8, 5), num_voxels, 4, batch_size=2)
+    ours = getattr(sparse_conv, kind)(4, 6, bias=True, **kwargs)
+    ours.dense_threshold = 0.0  # always dense
+    reference = getattr(spconv, kind)(4, 6, bias=True, **kwargs)
+    reference.load_state_dict(ours.state_dict())
+    results = []
+    for module in (ours, reference):
+        feats = voxels.feats.clone().requires_grad_()
+        out = module(spconv.SparseConvTensor(feats, voxels.coords, list(voxels.spatial_shape), 2))
+        values, ids = _by_voxel(out)
+        (values * torch.arange(values.numel()).view_as(values).sin()).sum().backward()
+        results.append((values, ids, out.spatial_shape, feats.grad, module.weight.grad))
+        module.zero_grad()
+    (v0, i0, s0, g0, w0), (v1, i1, s1, g1, w1) = results
+    assert list(s0) == list(s1)
+    assert torch.equal(i0, i1)
+    torch.testing.assert_close(v0, v1, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(g0, g1, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(w0, w1, atol=1e-4, rtol=1e-5)
+
+
+def test_sparse_grids_and_disabled_threshold_run_spconv(monkeypatch):
+    calls = []
+    monkeypatch.setattr(sparse_conv, 'dense_sparse_conv', lambda *a: calls.append(a))
+    voxels = random_voxels((16, 16, 8), 20, 4, batch_size=1)  # 1% active
+    conv = sparse_conv.SubMConv3d(4, 4, 3, padding=1)
+    tensor = spconv.SparseConvTensor(voxels.feats, voxels.coords, list(voxels.spatial_shape), 1)
+    assert conv(tensor).features.shape == (20, 4)
+    conv.dense_threshold, conv_all = None, sparse_conv.SubMConv3d(4, 4, 3, padding=1)
+    conv(tensor)
+    conv_all.dense_threshold = 0.0
+    conv_all(tensor)
+    assert len(calls) == 1  # only the module with threshold 0 took the dense path
