@@ -1,14 +1,14 @@
 """Generate the synthetic demo datasets in the nuScenes-Occupancy and SemanticKITTI layouts.
 
     python tools/make_demo_data.py --out data/demo --num-train 8 --num-val 2 --seed 0 \
-        [--grid 128 128 16] [--img-size H W] [--range-scale S] \
-        [--format nuscenes|kitti|both]
+        [--grid 128 128 16] [--img-size H W] [--nuscenes-range-scale S] \
+        [--kitti-range-scale S] [--format nuscenes|kitti|both]
 
 Writes ``{out}/nuscenes`` (data root; occupancy under ``{out}/nuscenes/nuScenes-Occupancy``,
 infos ``nuscenes_occ_infos_{train,val}.pkl``) and ``{out}/kitti`` (train frames in sequence
 00, held-out frames in sequence 08), each with a ``synthetic_meta.json`` (grid, range, image
-size, class histogram). ``--range-scale`` shrinks (or grows) the x / y range of the profile
-about the LiDAR (0.5: nuScenes +-25.6 m, KITTI 25.6 m x 25.6 m). Scenes are deterministic in
+size, class histogram). ``--{nuscenes,kitti}-range-scale`` shrink (or grow) the x / y range of
+that dataset's profile about the LiDAR (nuScenes 0.5: +-25.6 m). Scenes are deterministic in
 (seed, index); validation scenes use the indices after the training ones, so they never
 repeat a training scene.
 """
@@ -49,8 +49,12 @@ def parse_args(argv=None):
         nargs=2,
         metavar=('H', 'W'),
         help='image size (default: nuScenes 128 352, KITTI 128 416)')
-    parser.add_argument(
-        '--range-scale', type=float, default=1.0, help='scale of the x / y range (default 1)')
+    for dataset in ('nuscenes', 'kitti'):
+        parser.add_argument(
+            f'--{dataset}-range-scale',
+            type=float,
+            default=1.0,
+            help=f'scale of the {dataset} x / y range (default 1)')
     parser.add_argument('--azimuth', type=int, default=1024, help='LiDAR azimuth steps')
     parser.add_argument('--format', choices=('nuscenes', 'kitti', 'both'), default='both')
     args = parser.parse_args(argv)
@@ -86,7 +90,7 @@ def make_dataset(dataset: str, args) -> None:
             args.grid,
             args.img_size,
             num_azimuth=args.azimuth,
-            range_scale=args.range_scale)
+            range_scale=getattr(args, f'{dataset}_range_scale'))
         generated = time.perf_counter()
         if dataset == 'nuscenes':
             timestamp = BASE_TIMESTAMP + (args.seed * 100_000 + index) * 500_000
