@@ -40,11 +40,12 @@ def _scope():
 
 @pytest.fixture(scope='module')
 def demo_root(tmp_path_factory):
-    """nuScenes-layout demo data (2 train, 1 val scenes) at the demo config's grid."""
+    """nuScenes-layout demo data (2 train, 1 val scenes) at the demo config's grid and range."""
     out = str(tmp_path_factory.mktemp('demo'))
     make_demo_data.main([
         '--out', out, '--num-train', '2', '--num-val', '1', '--seed', '0', '--grid', '128', '128',
-        '16', '--img-size', '64', '176', '--azimuth', '256', '--format', 'nuscenes'
+        '16', '--img-size', '64', '176', '--azimuth', '256', '--format', 'nuscenes',
+        '--nuscenes-range-scale', '0.5'
     ])
     return osp.join(out, 'nuscenes')
 
