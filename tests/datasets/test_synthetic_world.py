@@ -15,7 +15,7 @@ from projects.spot_occ.datasets.synthetic import (GridSpec, cast_rays, generate_
 from projects.spot_occ.datasets.synthetic.calibration import (KITTI_P, KITTI_TR, NUSCENES_CAMERAS,
                                                               nuscenes_lidar2ego)
 from projects.spot_occ.datasets.synthetic.sensors import pixel_rays, solid_mask
-from projects.spot_occ.datasets.synthetic.world import hash_int, street_primitives
+from projects.spot_occ.datasets.synthetic.world import hash_int, scaled_profile, street_primitives
 from projects.spot_occ.datasets.synthetic.writers import (NUSCENES_INFO_NAME, lidar_input_occupancy,
                                                           write_kitti_scene, write_nuscenes_infos,
                                                           write_nuscenes_scene)
@@ -307,3 +307,19 @@ def test_make_demo_data_tool(tmp_path, capsys):
     with open(tmp_path / 'kitti' / 'synthetic_meta.json') as file:
         meta = json.load(file)
     assert meta['num_scenes'] == {'train': 2, 'val': 1} and meta['img_size'] == [32, 88]
+
+
+def test_range_scale_shrinks_the_grid_and_keeps_every_kind_inside():
+
+    profile = get_profile('nuscenes')
+    half = scaled_profile(profile, 0.5)
+    assert half.point_cloud_range == (-25.6, -25.6, -5.0, 25.6, 25.6, 3.0)
+    assert half.street_s_range == (-20.0, 20.0)
+    assert scaled_profile(profile, 1.0) is profile
+    with pytest.raises(ValueError, match='range_scale'):
+        scaled_profile(profile, 0.0)
+    scene = generate_scene(5, 1, 'nuscenes', range_scale=0.5, **TINY)
+    assert tuple(scene.grid.point_cloud_range) == half.point_cloud_range
+    present = set(np.unique(scene.labels).tolist())
+    for name in ('car', 'driveable_surface', 'manmade', 'vegetation'):
+        assert profile.class_names.index(name) in present, name
