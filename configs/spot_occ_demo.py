@@ -1,8 +1,8 @@
 # Tiny CPU SPOT-Occ on the synthetic demo world in the nuScenes layout
-# (tools/make_demo_data.py --nuscenes-range-scale 0.5): 6 cameras at 128x352 over +-25.6 m, GT
-# 128x128x16 (0.4 m), LSS grid 64x64x8 (0.8 m, the paper's nuScenes LSS voxel) = GT / 2. The
-# model is the paper's at demo size (configs/_base_/models/spot_occ_demo.py); `make demo` trains
-# it on 2 CPU cores (README, Demo).
+# (tools/make_demo_data.py --nuscenes-range-scale 0.5 --building-shell 1.0): 6 cameras at
+# 128x352 over +-25.6 m, GT 128x128x16 (0.4 m), LSS grid 64x64x8 (0.8 m, the paper's nuScenes
+# LSS voxel) = GT / 2. The model is the paper's at demo size
+# (configs/_base_/models/spot_occ_demo.py); `make demo` trains it on 2 CPU cores (README, Demo).
 _base_ = [
     './_base_/datasets/nus_occ.py', './_base_/models/spot_occ_demo.py',
     './_base_/schedules/demo_cpu.py'
@@ -21,12 +21,12 @@ depth_bins = (*depth_range, 1.0)  # 36 bins
 # made from them, w_c = ln(n_0) / ln(n_c) (`tools/class_frequencies.py configs/spot_occ_demo.py`
 # after `make demo` has written the data), then the no-object weight.
 class_frequencies = [
-    9292463, 1723, 1319, 48945, 25675, 16408, 2119, 1483, 446, 33886, 36471, 223364, 3176, 120653,
-    430687, 166394, 75786
+    9137397, 1722, 1324, 48952, 25677, 16428, 2113, 1484, 446, 33891, 36478, 223375, 3175, 120663,
+    430617, 320835, 75797
 ]
 class_weight = [
-    1.0, 2.1531, 2.2332, 1.4858, 1.5803, 1.6532, 2.0950, 2.1974, 2.6301, 1.5382, 1.5274, 1.3027,
-    1.9898, 1.3713, 1.2368, 1.3346, 1.4280, 0.1
+    1.0000, 2.1510, 2.2297, 1.4843, 1.5786, 1.6512, 2.0935, 2.1949, 2.6274, 1.5366, 1.5258, 1.3013,
+    1.9878, 1.3698, 1.2355, 1.2642, 1.4265, 0.1
 ]
 
 model = dict(

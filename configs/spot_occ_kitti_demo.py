@@ -1,10 +1,11 @@
 # Tiny CPU SPOT-Occ on the synthetic demo world in the SemanticKITTI layout
-# (tools/make_demo_data.py): one front camera at 128x416 over SemanticKITTI's 51.2 m x 51.2 m,
-# GT 128x128x16 (0.4 m), LSS grid 64x64x8 (0.8 m) = GT / 2, the paper's KITTI factor. The model
-# is the nuScenes demo's (configs/_base_/models/spot_occ_demo.py: ResNet-18 at quarter width in
-# place of EfficientNet-B7, 48-channel pyramid and head, 3 decoder layers, 20 queries) with the
-# KITTI training choices (x/y/z flips); batch 2 (the depth net's BatchNorm of camera
-# parameters needs 2 images).
+# (tools/make_demo_data.py --building-shell 1.0): one front camera at 128x416 over
+# SemanticKITTI's 51.2 m x 51.2 m, GT 128x128x16 (0.4 m), LSS grid 64x64x8 (0.8 m) = GT / 2,
+# the paper's KITTI factor. The model is the nuScenes demo's
+# (configs/_base_/models/spot_occ_demo.py: ResNet-18 at quarter width in place of
+# EfficientNet-B7, 48-channel pyramid and head, 3 decoder layers, 20 queries) with the KITTI
+# training choices (x/y/z flips); batch 2 (the depth net's BatchNorm of camera parameters needs
+# 2 images).
 _base_ = [
     './_base_/datasets/kitti_occ.py', './_base_/models/spot_occ_demo.py',
     './_base_/schedules/demo_cpu.py'
@@ -22,12 +23,12 @@ depth_bins = (*depth_range, 1.0)  # 57 bins
 # (REFERENCE sec 4, `tools/class_frequencies.py configs/spot_occ_kitti_demo.py`), then the
 # no-object weight.
 class_frequencies = [
-    4914333, 10645, 667, 887, 6922, 17498, 1782, 582, 878, 128881, 17921, 67973, 3383, 51847, 4862,
-    13342, 1793, 84179, 2880, 215
+    4913991, 10653, 667, 887, 6929, 17494, 1779, 581, 879, 128899, 17930, 67967, 3385, 51856, 4856,
+    13333, 1793, 84181, 2877, 215
 ]
 class_weight = [
-    1.0, 1.6616, 2.3694, 2.2699, 1.7425, 1.5771, 2.0583, 2.4201, 2.2733, 1.3094, 1.5732, 1.3847,
-    1.8960, 1.4193, 1.8150, 1.6221, 2.0566, 1.3586, 1.9343, 2.8689, 0.1
+    1.0000, 1.6614, 2.3694, 2.2699, 1.7423, 1.5771, 2.0588, 2.4208, 2.2729, 1.3094, 1.5731, 1.3847,
+    1.8958, 1.4192, 1.8152, 1.6222, 2.0566, 1.3586, 1.9345, 2.8689, 0.1
 ]
 
 model = dict(

@@ -19,7 +19,8 @@ START=$(date +%s)
 mkdir -p "$WORK"
 
 echo "== 1/6 synthetic driving world -> $DATA (nuScenes-Occupancy and SemanticKITTI layouts)"
-"$PY" tools/make_demo_data.py --out "$DATA" ${DEMO_DATA_ARGS:---num-train 40 --num-val 4 --nuscenes-range-scale 0.5}
+DATA_ARGS="--num-train 40 --num-val 4 --nuscenes-range-scale 0.5 --building-shell 1.0"
+"$PY" tools/make_demo_data.py --out "$DATA" ${DEMO_DATA_ARGS:-$DATA_ARGS}
 
 echo "== 2/6 training $CONFIG on CPU"
 "$PY" tools/train.py "$CONFIG" --work-dir "$WORK" ${DEMO_TRAIN_ARGS:-}

@@ -2,13 +2,14 @@
 
     python tools/make_demo_data.py --out data/demo --num-train 8 --num-val 2 --seed 0 \
         [--grid 128 128 16] [--img-size H W] [--nuscenes-range-scale S] \
-        [--kitti-range-scale S] [--format nuscenes|kitti|both]
+        [--kitti-range-scale S] [--building-shell M] [--format nuscenes|kitti|both]
 
 Writes ``{out}/nuscenes`` (data root; occupancy under ``{out}/nuscenes/nuScenes-Occupancy``,
 infos ``nuscenes_occ_infos_{train,val}.pkl``) and ``{out}/kitti`` (train frames in sequence
 00, held-out frames in sequence 08), each with a ``synthetic_meta.json`` (grid, range, image
 size, class histogram). ``--{nuscenes,kitti}-range-scale`` shrink (or grow) the x / y range of
-that dataset's profile about the LiDAR (nuScenes 0.5: +-25.6 m). Scenes are deterministic in
+that dataset's profile about the LiDAR (nuScenes 0.5: +-25.6 m); ``--building-shell`` sets
+the wall and roof thickness of the hollow buildings (default 0.5 m). Scenes are deterministic in
 (seed, index); validation scenes use the indices after the training ones, so they never
 repeat a training scene.
 """
@@ -55,6 +56,11 @@ def parse_args(argv=None):
             type=float,
             default=1.0,
             help=f'scale of the {dataset} x / y range (default 1)')
+    parser.add_argument(
+        '--building-shell',
+        type=float,
+        default=0.5,
+        help='wall / roof thickness of the buildings in m (default 0.5)')
     parser.add_argument('--azimuth', type=int, default=1024, help='LiDAR azimuth steps')
     parser.add_argument('--format', choices=('nuscenes', 'kitti', 'both'), default='both')
     args = parser.parse_args(argv)
@@ -90,7 +96,8 @@ def make_dataset(dataset: str, args) -> None:
             args.grid,
             args.img_size,
             num_azimuth=args.azimuth,
-            range_scale=getattr(args, f'{dataset}_range_scale'))
+            range_scale=getattr(args, f'{dataset}_range_scale'),
+            building_shell=args.building_shell)
         generated = time.perf_counter()
         if dataset == 'nuscenes':
             timestamp = BASE_TIMESTAMP + (args.seed * 100_000 + index) * 500_000

@@ -20,6 +20,7 @@ CURB_HEIGHT = 0.15  # m, sidewalks and traffic islands
 STREET_HALF_LENGTH = 90.0  # m, covers the grid diagonal of nuScenes
 SIDES = (1, -1)  # +1 = left of the road (t > 0), -1 = right
 BACK_SIDEWALK = 2.5  # m, sidewalks of the back roads
+BUILDING_SHELL = 0.5  # m, wall and roof thickness of the hollow buildings
 
 
 @dataclass(frozen=True)
@@ -204,9 +205,15 @@ def traffic_island(layout: StreetLayout, frame: StreetFrame, rng: np.random.Gene
     raise RuntimeError(f'synthetic/street.py: no room for a traffic island in s {s_range}')
 
 
-def building_row(layout: StreetLayout, frame: StreetFrame, rng: np.random.Generator, side: int,
-                 line: float, max_depth: float) -> Tuple[List[Box], List[Tuple[float, float, int]]]:
-    """Hollow buildings whose fronts stand on the line ``t = line``; also the gaps between."""
+def building_row(layout: StreetLayout,
+                 frame: StreetFrame,
+                 rng: np.random.Generator,
+                 side: int,
+                 line: float,
+                 max_depth: float,
+                 shell: float = BUILDING_SHELL) -> Tuple[List[Box], List[Tuple[float, float, int]]]:
+    """Hollow buildings (walls and roof ``shell`` m thick) whose fronts stand on the line
+    ``t = line``; also the gaps between."""
     prims, gaps = [], []
     s = -STREET_HALF_LENGTH
     while s < STREET_HALF_LENGTH:
@@ -220,20 +227,25 @@ def building_row(layout: StreetLayout, frame: StreetFrame, rng: np.random.Genera
             continue
         depth = rng.uniform(8.0, max_depth)
         size = (length, depth, rng.uniform(4.0, 18.0))
-        prims.append(frame.box('building', (s0 + s1) / 2, line + side * depth / 2, size, shell=0.5))
+        prims.append(
+            frame.box('building', (s0 + s1) / 2, line + side * depth / 2, size, shell=shell))
     return prims, gaps
 
 
-def building_primitives(layout: StreetLayout, frame: StreetFrame, rng: np.random.Generator
+def building_primitives(layout: StreetLayout,
+                        frame: StreetFrame,
+                        rng: np.random.Generator,
+                        shell: float = BUILDING_SHELL
                         ) -> Tuple[List[Box], List[Tuple[float, float, int]]]:
     """Two rows per side (main street, behind the back road); gaps of the first row only."""
     prims, gaps = [], []
     for side in SIDES:
         front_depth = min(16.0, layout.back_road_gap[SIDES.index(side)] - 6.0)
         row, row_gaps = building_row(layout, frame, rng, side, layout.building_line(side),
-                                     front_depth)
+                                     front_depth, shell)
         back, _ = building_row(layout, frame, rng, side,
-                               layout.back_road(side)[1] + side * (BACK_SIDEWALK + 1.0), 16.0)
+                               layout.back_road(side)[1] + side * (BACK_SIDEWALK + 1.0), 16.0,
+                               shell)
         prims += row + back
         gaps += row_gaps
     return prims, gaps

@@ -19,8 +19,8 @@ from .objects import Placer, barriers_and_fences, sign_and_lights, thing_primiti
 from .primitives import GridSpec, voxelize
 from .raycast import cast_rays
 from .sensors import lidar_directions, render_cameras, simulate_lidar, solid_mask
-from .street import (StreetFrame, building_primitives, ground_primitives, sample_layout,
-                     traffic_island, vegetation_primitives)
+from .street import (BUILDING_SHELL, StreetFrame, building_primitives, ground_primitives,
+                     sample_layout, traffic_island, vegetation_primitives)
 
 
 @dataclass
@@ -73,7 +73,8 @@ def hash_int(text: str) -> int:
 
 
 def street_primitives(rng: np.random.Generator,
-                      profile: DatasetProfile) -> Tuple[List, StreetFrame]:
+                      profile: DatasetProfile,
+                      building_shell: float = BUILDING_SHELL) -> Tuple[List, StreetFrame]:
     """All primitives of one street in paint order (ground first, people last), and its frame."""
     frame = StreetFrame(profile.forward_yaw + rng.uniform(-0.15, 0.15), profile.ground_z)
     s_range = profile.street_s_range
@@ -81,7 +82,7 @@ def street_primitives(rng: np.random.Generator,
     placer = Placer()
     prims = ground_primitives(layout, frame)
     prims += traffic_island(layout, frame, rng, s_range)
-    buildings, gaps = building_primitives(layout, frame, rng)
+    buildings, gaps = building_primitives(layout, frame, rng, building_shell)
     prims += buildings
     prims += vegetation_primitives(layout, frame, rng, gaps, rng.uniform(*s_range))
     prims += barriers_and_fences(frame, layout, rng, placer, profile)
@@ -143,7 +144,8 @@ def generate_scene(seed: int,
                    img_size: Optional[Tuple[int, int]] = None,
                    num_azimuth: int = 1024,
                    noise_fraction: float = 0.002,
-                   range_scale: float = 1.0) -> SyntheticScene:
+                   range_scale: float = 1.0,
+                   building_shell: float = BUILDING_SHELL) -> SyntheticScene:
     """Generate one scene.
 
     Args:
@@ -157,6 +159,8 @@ def generate_scene(seed: int,
             Defaults to 0.002.
         range_scale (float): scales the profile's x / y range about the LiDAR, and with it the
             along-street interval of the guaranteed objects (z stays). Defaults to 1.0.
+        building_shell (float): wall and roof thickness (m) of the hollow buildings.
+            Defaults to ``BUILDING_SHELL`` (0.5).
 
     Returns:
         SyntheticScene: the scene.
@@ -165,7 +169,7 @@ def generate_scene(seed: int,
     grid = GridSpec(profile.point_cloud_range, tuple(grid_size or profile.default_grid_size))
     img_size = tuple(img_size or profile.default_img_size)
     rng = np.random.default_rng([seed, index, hash_int(dataset)])
-    prims, frame = street_primitives(rng, profile)
+    prims, frame = street_primitives(rng, profile, building_shell)
     clean = voxelize(prims, grid, profile.kind_ids)
     labels = add_label_noise(clean, rng, noise_fraction)
     if profile.name == 'nuscenes':
