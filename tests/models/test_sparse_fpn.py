@@ -49,7 +49,9 @@ def test_child_voxels_are_every_child_inside_the_fine_grid():
     coarse = torch.tensor([[0, 0, 0, 0], [1, 1, 2, 1]], dtype=torch.int32)
     children = sparse_voxel_ops.child_voxels(coarse, (2, 2, 2), (4, 6, 3))
     expected = {(b, 2 * x + i, 2 * y + j, 2 * z + k)
-                for b, x, y, z in coarse.tolist() for i in range(2) for j in range(2)
+                for b, x, y, z in coarse.tolist()
+                for i in range(2)
+                for j in range(2)
                 for k in range(2) if 2 * z + k < 3}
     assert children.dtype == torch.int32
     assert len(children) == len(expected) == 12  # the second voxel's z = 3 children are cut
@@ -60,11 +62,14 @@ def _descendants(coords, strides_and_shapes):
     """Brute force: the children of the children ... of a set of voxels, level by level."""
     current = {tuple(c) for c in coords.tolist()}
     for stride, shape in strides_and_shapes:
-        current = {(b, x * stride + i, y * stride + j, z * stride + k)
-                   for b, x, y, z in current for i in range(stride) for j in range(stride)
-                   for k in range(stride)
-                   if x * stride + i < shape[0] and y * stride + j < shape[1]
-                   and z * stride + k < shape[2]}
+        current = {
+            (b, x * stride + i, y * stride + j, z * stride + k)
+            for b, x, y, z in current
+            for i in range(stride)
+            for j in range(stride)
+            for k in range(stride)
+            if x * stride + i < shape[0] and y * stride + j < shape[1] and z * stride + k < shape[2]
+        }
     return current
 
 
@@ -118,8 +123,8 @@ def test_generated_children_read_their_parent_and_average_with_the_lateral():
     pyramid = SparseFeaturePyramid(
         in_channels=(4, 4), out_channels=8, num_groups=2, num_levels_out=1)
     coarse = SparseVoxels(torch.zeros(1, 4, dtype=torch.int32), torch.randn(1, 8), (1, 1, 1), 1)
-    fine = SparseVoxels(torch.tensor([[0, 1, 0, 1]], dtype=torch.int32), torch.randn(1, 4),
-                        (2, 2, 2), 1)
+    fine = SparseVoxels(
+        torch.tensor([[0, 1, 0, 1]], dtype=torch.int32), torch.randn(1, 4), (2, 2, 2), 1)
     lateral = torch.randn(1, 8)
     coords, feats = pyramid._fuse(coarse, fine, lateral, pyramid.upsamples[0])
     assert len(coords) == 8

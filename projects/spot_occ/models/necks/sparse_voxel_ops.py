@@ -93,8 +93,9 @@ def child_voxels(coarse_coords: torch.Tensor, stride: Sequence[int],
         torch.Tensor: (V_f, 4) ``[b, x, y, z]`` in the dtype of ``coarse_coords``, parent-major.
     """
     offsets = torch.stack(
-        torch.meshgrid(*[torch.arange(int(s), device=coarse_coords.device) for s in stride],
-                       indexing='ij'), -1).view(-1, 3)  # (S, 3)
+        torch.meshgrid(
+            *[torch.arange(int(s), device=coarse_coords.device) for s in stride], indexing='ij'),
+        -1).view(-1, 3)  # (S, 3)
     strides = coarse_coords.new_tensor([int(s) for s in stride])
     xyz = coarse_coords[:, None, 1:] * strides + offsets.to(coarse_coords.dtype)  # (V_c, S, 3)
     batch = coarse_coords[:, None, :1].expand(-1, offsets.shape[0], 1)  # (V_c, S, 1)
