@@ -13,6 +13,7 @@ of active cells is at least ``dense_threshold`` these modules scatter to the den
 ``F.conv3d`` and gather back: the same result up to float rounding (tested against spconv),
 the same weights and state dict. On CUDA, and on sparse grids, spconv runs as it is.
 """
+import math
 from typing import Optional
 
 import spconv.pytorch as spconv
@@ -24,7 +25,7 @@ DENSE_THRESHOLD = 0.25  # share of active cells from which the dense path runs o
 
 def active_share(x: spconv.SparseConvTensor) -> float:
     """V / (B * X * Y * Z) of a sparse tensor."""
-    cells = x.batch_size * int(torch.tensor(x.spatial_shape).prod())
+    cells = x.batch_size * math.prod(int(s) for s in x.spatial_shape)
     return x.indices.shape[0] / max(cells, 1)
 
 
