@@ -6,8 +6,9 @@ import torch
 from einops import rearrange
 
 import projects.spot_occ  # noqa: F401
+from tests.conftest import DEVICES
 from projects.spot_occ.models.layers import SPOTCrossAttention
-from projects.spot_occ.models.layers.prototype_attention import (aggregate_prototypes,
+from projects.spot_occ.models.layers.prototype_attention import (_csr_matrix, aggregate_prototypes,
                                                                  dense_cosine_attention,
                                                                  gather_heads, num_prototypes,
                                                                  prototype_attention,
@@ -17,9 +18,12 @@ from projects.spot_occ.models.layers.prototype_attention import (aggregate_proto
 H, Q, N, D = 3, 5, 37, 4
 
 
-def _qkv(seed=0):
+def _qkv(seed=0, device='cpu'):
     gen = torch.Generator().manual_seed(seed)
-    return [torch.randn(H, size, D, generator=gen, dtype=torch.float64) for size in (Q, N, N)]
+    return [
+        torch.randn(H, size, D, generator=gen, dtype=torch.float64).to(device)
+        for size in (Q, N, N)
+    ]
 
 
 def _select_unit(query, key, k, key_mask, chunk_size, compact_below):
@@ -42,8 +46,9 @@ def test_num_prototypes_ceil_and_clamp():
         num_prototypes(10, 0.0)
 
 
-def test_ratio_one_equals_dense_softmax():
-    query, key, value = _qkv()
+@pytest.mark.parametrize('device', DEVICES)
+def test_ratio_one_equals_dense_softmax(device):
+    query, key, value = _qkv(device=device)
     sparse, index = prototype_attention(query, key, value, ratio=1.0)
     assert index.shape == (H, Q, N)
     torch.testing.assert_close(sparse, dense_cosine_attention(query, key, value))
@@ -58,8 +63,9 @@ def test_default_temperature_is_sqrt_embed_dims():
     assert not torch.allclose(out, other)
 
 
-def test_selected_indices_are_brute_force_topk():
-    query, key, value = _qkv(1)
+@pytest.mark.parametrize('device', DEVICES)
+def test_selected_indices_are_brute_force_topk(device):
+    query, key, value = _qkv(1, device)
     k = num_prototypes(N, 0.2)
     _, index = prototype_attention(query, key, value, ratio=0.2)
     cosine = torch.einsum('hqd,hnd->hqn', torch.nn.functional.normalize(query, dim=-1),
@@ -86,11 +92,12 @@ def test_autograd_path_equals_inference_path():
     torch.testing.assert_close(fast, slow.detach())
 
 
+@pytest.mark.parametrize('device', DEVICES)
 @pytest.mark.parametrize('compact_below', [0.0, 1.0])  # blocked keys -inf / never scored
-def test_key_mask_blocks_exactly_outside_keys(compact_below):
-    query, key, value = _qkv(3)
+def test_key_mask_blocks_exactly_outside_keys(compact_below, device):
+    query, key, value = _qkv(3, device)
     gen = torch.Generator().manual_seed(0)
-    key_mask = torch.rand(Q, N, generator=gen) < 0.5
+    key_mask = (torch.rand(Q, N, generator=gen) < 0.5).to(device)
     key_mask[0] = False
     key_mask[0, :3] = True  # fewer allowed keys than k: the rest are invalid slots
     k = num_prototypes(N, 0.25)
@@ -186,3 +193,24 @@ def test_spot_cross_attention_rejects_bad_args():
         SPOTCrossAttention(embed_dims=10, num_heads=3)
     with pytest.raises(ValueError, match='softmax_scale'):
         SPOTCrossAttention(embed_dims=12, num_heads=3, softmax_scale='c')
+
+
+@pytest.mark.parametrize('device', DEVICES)
+@pytest.mark.parametrize('compact_below', [0.0, 1.0])
+def test_csr_matrix_has_sorted_unique_columns_with_masked_rows(compact_below, device):
+    """The invariants cuSPARSE assumes, on selections with invalid (repeated-index) slots."""
+    query, key, _ = _qkv(7, device)
+    key_mask = (torch.rand(Q, N, generator=torch.Generator().manual_seed(1)) < 0.3).to(device)
+    key_mask[0] = False
+    key_mask[0, [0, 5]] = True  # 2 allowed keys, k = 10: eight invalid slots at index 0 or 5
+    index, scores = _select_unit(query, key, 10, key_mask, 8, compact_below)
+    assert (index.diff(dim=-1) >= 0).all()  # selection sorted along k
+    weights = (scores / 2).softmax(-1)
+    matrix = _csr_matrix(weights, index, N)
+    rows, cols = matrix.crow_indices(), matrix.col_indices()
+    torch.sparse_csr_tensor(rows, cols, matrix.values(), matrix.shape, check_invariants=True)
+    for row in range(matrix.shape[0]):
+        row_cols = cols[rows[row]:rows[row + 1]]
+        assert (row_cols.diff() > 0).all()
+    torch.testing.assert_close(matrix.to_dense().view(H, Q, H, N)[0, :, 0].sum(-1),
+                               torch.ones(Q, dtype=weights.dtype, device=device))

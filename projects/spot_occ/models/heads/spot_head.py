@@ -73,7 +73,7 @@ class SPOTHead(BaseModule):
             ``upsample_factor``.
         train_cfg (dict, optional): must be empty (nothing to configure).
         test_cfg (dict, optional): ``return_layer_masks`` (bool, False), ``predict_chunk_size``
-            (int, 32768 output voxels per inference chunk).
+            (int, 65536: output voxels upsampled at a time by the output stage).
         init_cfg (dict, optional): Defaults to None.
     """
 
@@ -116,7 +116,7 @@ class SPOTHead(BaseModule):
         self.guidance_pooling = guidance_pooling or DEFAULT_GUIDANCE_POOLING[cross_attn_type]
         self.dn_loss_layers = dn_loss_layers
         self.test_cfg = dict(
-            dict(return_layer_masks=False, predict_chunk_size=32768), **(test_cfg or {}))
+            dict(return_layer_masks=False, predict_chunk_size=65536), **(test_cfg or {}))
         if cross_attn_type == 'spot':
             cross_attn = dict(
                 type='SPOTCrossAttention',

@@ -103,9 +103,10 @@ def select_prototypes(query: torch.Tensor,
         compact_below (float): see above; 0 never compacts, 1 always. Defaults to 0.5.
 
     Returns:
-        tuple[torch.Tensor, torch.Tensor]: indices (H, Q, k) long into N (in no particular
-        order) and their cosine scores (H, Q, k), ``-inf`` for slots that only a blocked key
-        could fill.
+        tuple[torch.Tensor, torch.Tensor]: indices (H, Q, k) long into N, ascending along k
+        (the CSR aggregation needs sorted columns), and their cosine scores (H, Q, k),
+        ``-inf`` for slots that only a blocked key could fill (their index may repeat one of
+        the row's keys).
     """
     num_heads, num_queries, _ = query.shape
     num_keys = key.shape[1]
@@ -136,7 +137,8 @@ def select_prototypes(query: torch.Tensor,
         pad = (num_heads, num_queries, missing)
         best_scores = torch.cat((best_scores, best_scores.new_full(pad, float('-inf'))), -1)
         best_index = torch.cat((best_index, best_index.new_zeros(pad)), -1)
-    return best_index, best_scores
+    best_index, order = best_index.sort(-1)
+    return best_index, best_scores.gather(-1, order)
 
 
 def gather_heads(tensor: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
@@ -147,22 +149,37 @@ def gather_heads(tensor: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
     return flat.view(*index.shape, dims)
 
 
-def _sum_gathered(weights: torch.Tensor, table: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
-    """``out[h, q] = sum_j weights[h, q, j] * table[h, index[h, q, j]]``, (H, Q, D), as one
-    block-diagonal CSR matrix (H * Q, H * N) with K entries per row times the stacked table
-    (H * N, D): nothing gathered, O(H * Q * K * D). No autograd."""
-    num_heads, num_queries, k = weights.shape
-    num_keys, dims = table.shape[1:]
+def _csr_matrix(weights: torch.Tensor, index: torch.Tensor, num_keys: int) -> torch.Tensor:
+    """Block-diagonal (H * Q, H * N) CSR matrix: row (h, q) holds ``weights[h, q, j]`` at column
+    ``h * N + index[h, q, j]``.
+
+    ``index`` must be sorted along its last dimension (:func:`select_prototypes` returns it so).
+    Zero weights are left out: they are the invalid slots of masked rows, whose index may repeat
+    a selected key, so that every row's columns are sorted and unique, the CSR invariants that
+    PyTorch and cuSPARSE assume (tested with ``check_invariants=True``); leaving a zero term
+    out of a sum changes nothing.
+    """
+    num_heads, num_queries, _ = weights.shape
+    keep = weights != 0
     offsets = torch.arange(num_heads, device=index.device)[:, None, None] * num_keys
-    rows = torch.arange(0, num_heads * num_queries * k + 1, k, device=index.device)
+    rows = torch.zeros(num_heads * num_queries + 1, dtype=torch.long, device=index.device)
+    torch.cumsum(keep.sum(-1).flatten(), 0, out=rows[1:])
     with warnings.catch_warnings():  # "Sparse CSR tensor support is in beta state"
         warnings.filterwarnings('ignore', message='Sparse CSR tensor support')
-        matrix = torch.sparse_csr_tensor(
-            rows, (index + offsets).flatten(),
-            weights.flatten(),
+        return torch.sparse_csr_tensor(
+            rows, (index + offsets)[keep],
+            weights[keep],
             size=(num_heads * num_queries, num_heads * num_keys),
             check_invariants=False)
-        out = matrix @ table.reshape(num_heads * num_keys, dims)
+
+
+def _sum_gathered(weights: torch.Tensor, table: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """``out[h, q] = sum_j weights[h, q, j] * table[h, index[h, q, j]]``, (H, Q, D), as the
+    CSR matrix of :func:`_csr_matrix` times the stacked table (H * N, D): nothing gathered,
+    O(H * Q * K * D). No autograd."""
+    num_heads, num_queries, _ = weights.shape
+    num_keys, dims = table.shape[1:]
+    out = _csr_matrix(weights, index, num_keys) @ table.reshape(num_heads * num_keys, dims)
     return out.view(num_heads, num_queries, dims)
 
 
@@ -183,28 +200,50 @@ def _scatter_outer(weights: torch.Tensor, vectors: torch.Tensor, index: torch.Te
     return out.view(num_heads, num_keys, dims)
 
 
+def _compute_dtype(*tensors: torch.Tensor) -> torch.dtype:
+    """The promoted dtype of ``tensors``, float32 in place of a half-precision one."""
+    dtype = tensors[0].dtype
+    for tensor in tensors[1:]:
+        dtype = torch.promote_types(dtype, tensor.dtype)
+    return torch.float32 if dtype in (torch.float16, torch.bfloat16) else dtype
+
+
 class _GatheredProduct(torch.autograd.Function):
     """:func:`_sum_gathered` (``kind='sum'``) or :func:`_dot_gathered` (``'dot'``) with autograd
     that keeps no (H, Q, K, D) gather for backward. The two are adjoint: the gradient of either
     with respect to its first argument is the other applied to the incoming gradient, and both
-    reach the table through :func:`_scatter_outer`."""
+    reach the table through :func:`_scatter_outer`.
+
+    Dtypes: both directions run with autocast off in the inputs' promoted dtype, float32 at
+    least (sparse CSR products have no half-precision CPU kernel, and the sums over K
+    prototypes are long): under autocast the output is float32, and every gradient has the
+    dtype of its input.
+    """
 
     @staticmethod
     def forward(ctx, kind, first, table, index):
         ctx.kind = kind
         ctx.save_for_backward(first, table, index)
-        return (_sum_gathered if kind == 'sum' else _dot_gathered)(first, table, index)
+        dtype = _compute_dtype(first, table)
+        with torch.autocast(first.device.type, enabled=False):
+            product = _sum_gathered if kind == 'sum' else _dot_gathered
+            return product(first.to(dtype), table.to(dtype), index)
 
     @staticmethod
     @torch.autograd.function.once_differentiable
     def backward(ctx, grad):
         first, table, index = ctx.saved_tensors
-        adjoint = _dot_gathered if ctx.kind == 'sum' else _sum_gathered
-        grad_first = adjoint(grad, table, index) if ctx.needs_input_grad[1] else None
-        grad_table = None
-        if ctx.needs_input_grad[2]:
-            weights, vectors = (first, grad) if ctx.kind == 'sum' else (grad, first)
-            grad_table = _scatter_outer(weights, vectors, index, table.shape[1])
+        dtype = _compute_dtype(first, table)
+        with torch.autocast(grad.device.type, enabled=False):
+            grad, first_c, table_c = grad.to(dtype), first.to(dtype), table.to(dtype)
+            adjoint = _dot_gathered if ctx.kind == 'sum' else _sum_gathered
+            grad_first = grad_table = None
+            if ctx.needs_input_grad[1]:
+                grad_first = adjoint(grad, table_c, index).to(first.dtype)
+            if ctx.needs_input_grad[2]:
+                weights, vectors = (first_c, grad) if ctx.kind == 'sum' else (grad, first_c)
+                grad_table = _scatter_outer(weights, vectors, index, table.shape[1])
+                grad_table = grad_table.to(table.dtype)
         return None, grad_first, grad_table, None
 
 
@@ -254,7 +293,20 @@ def prototype_attention(query: torch.Tensor,
     Returns:
         tuple[torch.Tensor, torch.Tensor]: v_agg (H, Q, D) and the selected indices
         (H, Q, K) long (invalid slots of masked rows included; they got zero weight).
+
+    Under autocast the whole attention runs in float32 (the promoted dtype of the inputs, at
+    least float32) with autocast off: a bf16/fp16 cosine keeps about 3 digits, which reorders
+    near-equal keys and changes the selection; the work here is small beside the projections.
     """
+    dtype = _compute_dtype(query, key, value)
+    with torch.autocast(query.device.type, enabled=False):
+        return _prototype_attention(query.to(dtype), key.to(dtype), value.to(dtype), ratio, min_k,
+                                    temperature, key_mask, chunk_size, unit_keys)
+
+
+def _prototype_attention(query, key, value, ratio, min_k, temperature, key_mask, chunk_size,
+                         unit_keys):
+    """:func:`prototype_attention` without the dtype handling."""
     if query.dim() != 3 or key.dim() != 3 or key.shape != value.shape:
         raise ValueError('prototype_attention.py: expected query (H, Q, D), key and value '
                          f'(H, N, D); got {tuple(query.shape)}, {tuple(key.shape)}, '

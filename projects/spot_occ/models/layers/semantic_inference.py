@@ -1,52 +1,147 @@
-"""Semantic occupancy from query classes and sparse mask logits, chunked at GT resolution.
+"""Semantic occupancy from query classes and sparse mask logits, at GT resolution.
 
 Glossary: Q queries, K classes (empty included; K + 1 logits with "no object" last), V active
-voxels of the mask grid (X, Y, Z), f the upsampling factor, s output x-rows per chunk.
+voxels of the mask grid (X, Y, Z), f the upsampling factor, N = fX * fY * fZ output voxels,
+R = (X + 1)(Y + 1)(Z + 1) interpolation cells, C undecided cells.
 
-Per class c: ``score_c = sum_q softmax(cls_q)[c] * sigmoid(up(mask_q))`` and the label is
-``argmax_c``. ``up`` is the activity-normalised trilinear upsampling of
-:mod:`.sparse_trilinear` (before the sigmoid); output voxels with activity < ``min_activity``
-are empty (class 0). Output x-slabs are processed one at a time: the x axis is interpolated by
-x is interpolated by hand at input y, z, then y and z by ``F.interpolate(bilinear)``
-(together exactly the trilinear interpolation), so Q x (fX, fY, fZ) floats never exist at
-once (peak ~ 2 * Q * s * fY * fZ floats).
+Per class c: ``score_c = sum_q p_qc * sigmoid(up(mask_q))`` with ``p_q = softmax(cls_q)``,
+and the label is ``argmax_c``. ``up`` is the activity-normalised trilinear upsampling of
+:mod:`.sparse_trilinear` (before the sigmoid, PyTorch's ``align_corners=False`` sampling,
+done separably x, y, z); output voxels with activity < ``min_activity`` are empty (class 0).
+
+The labels are exact (ties within ``CELL_MARGIN`` aside), and most are never computed one by
+one. Along an axis of size S, output index o samples the input at ``t = (o + 0.5) / f - 0.5``;
+its *cell* is ``floor(t)`` in -1..S-1, interpolating inputs ``max(cell, 0)`` and
+``min(cell + 1, S - 1)`` (PyTorch's edge clamping). A voxel's upsampled logit is a convex
+combination of its cell's active corners (at most 2 x 2 x 2), so ``sigmoid(up(mask_q))`` lies
+in ``[lo_q, hi_q]``, the sigmoids of the least and greatest active corner logit. For the cell's
+candidate class a (the argmax at the interval midpoints) and any other class b,
+``score_a - score_b = sum_q (p_qa - p_qb) sigmoid_q >= sum_q [(p_qa - p_qb)^+ lo_q -
+(p_qb - p_qa)^+ hi_q]``: where this bound exceeds the margin for every b, all the cell's voxels
+take label a (two (R, Q) @ (Q, K) products per candidate class). Only undecided cells are
+upsampled: their 8 corner rows are gathered from the channels-last dense grid and lerped to an
+(f, f, f, Q) block, then the sigmoid and the class product, ``chunk_size`` voxels at a time.
+The host synchronises twice per call (the class counts, the undecided cells), never per chunk.
+Peak memory ~ 3 X Y Z Q floats + N (4 + 1 + 1) bytes + 3 chunk_size Q floats.
 """
-from typing import Sequence
+from typing import List, Sequence, Tuple
 
 import torch
-import torch.nn.functional as F
 
-from .sparse_trilinear import linear_taps
+from .level_memory import flat_cell_index
 
-
-def _dense_rows(mask_logits: torch.Tensor, coords: torch.Tensor, x_low: int, x_high: int,
-                spatial_shape: Sequence[int]):
-    """Zero-filled dense logits (Q, n, Y, Z) and activity (n, Y, Z) of input x in [low, high]."""
-    _, size_y, size_z = spatial_shape
-    num_rows = x_high - x_low + 1
-    keep = (coords[:, 0] >= x_low) & (coords[:, 0] <= x_high)
-    sub = coords[keep]
-    flat = ((sub[:, 0] - x_low) * size_y + sub[:, 1]) * size_z + sub[:, 2]
-    logits = mask_logits.new_zeros(mask_logits.shape[0], num_rows * size_y * size_z)
-    logits[:, flat] = mask_logits[:, keep]
-    activity = mask_logits.new_zeros(num_rows * size_y * size_z)
-    activity[flat] = 1.0
-    return (logits.view(-1, num_rows, size_y, size_z), activity.view(num_rows, size_y, size_z))
+# Least lower bound of score_a - score_b (score units, at most Q) for a whole cell to take a
+# label: above the float32 rounding of a Q-term sum, so that a cell's label equals the
+# voxel-by-voxel argmax except at near-ties.
+CELL_MARGIN = 1e-4
 
 
-def _upsample_slab(grid: torch.Tensor, x_out: torch.Tensor, x_low: int, size_x: int,
-                   factor: int) -> torch.Tensor:
-    """(R, n, Y, Z) -> (R, s, fY, fZ): linear in x by hand (at input y, z), then bilinear."""
-    low, high, upper = linear_taps((x_out.float() + 0.5) / factor - 0.5, size_x)
-    upper = upper.to(grid.dtype)[None, :, None, None]
-    mixed = torch.lerp(grid[:, low - x_low], grid[:, high - x_low], upper)  # (R, s, Y, Z)
-    rows, slab = mixed.shape[:2]
-    mixed = F.interpolate(
-        mixed.reshape(1, rows * slab, *mixed.shape[2:]),
-        scale_factor=factor,
-        mode='bilinear',
-        align_corners=False)
-    return mixed.view(rows, slab, *mixed.shape[2:])
+class _AxisCells:
+    """The cells of one axis of size S upsampled f times (module docstring).
+
+    Attributes:
+        cell (torch.Tensor): (f S,) long cell of every output index, shifted by +1 (0..S).
+        low, high (torch.Tensor): (S + 1,) long input corners of every cell.
+        upper (torch.Tensor): (S + 1, f) weight of ``high`` at the cell's output slots.
+        output (torch.Tensor): (S + 1, f) long output index of every slot, -1 for none.
+    """
+
+    def __init__(self, size: int, factor: int, device):
+        out = torch.arange(size * factor, device=device)
+        src = (out.float() + 0.5) / factor - 0.5  # float32, as PyTorch and linear_taps do
+        cell = src.floor().long()  # -1..S-1
+        self.cell = cell + 1
+        first = torch.searchsorted(self.cell, torch.arange(size + 1, device=device))
+        slots = first[:, None] + torch.arange(factor, device=device)  # (S + 1, f)
+        valid = (slots < size * factor) & (self.cell[slots.clamp(max=size * factor - 1)] ==
+                                           torch.arange(size + 1, device=device)[:, None])
+        self.output = torch.where(valid, slots, -1)
+        upper = (src - cell)[slots.clamp(max=size * factor - 1)]
+        self.upper = torch.where(valid, upper, 0.0)
+        cells = torch.arange(-1, size, device=device)
+        self.low = cells.clamp(min=0)
+        self.high = (cells + 1).clamp(max=size - 1)
+
+    def voxel_taps(self) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Lower/upper input and upper weight of every output index."""
+        cell = self.cell
+        slot = torch.arange(cell.numel(), device=cell.device) - self.output[cell, 0]
+        return self.low[cell], self.high[cell], self.upper[cell, slot]
+
+
+def _cell_reduce(grid: torch.Tensor, op) -> torch.Tensor:
+    """``op`` over every cell's corners: (X, Y, Z, Q) -> (X + 1, Y + 1, Z + 1, Q)."""
+    for axis in range(3):
+        size = grid.shape[axis]
+        shape = list(grid.shape)
+        shape[axis] = size + 1
+        out = grid.new_empty(shape)
+        out.narrow(axis, 0, 1).copy_(grid.narrow(axis, 0, 1))
+        out.narrow(axis, size, 1).copy_(grid.narrow(axis, size - 1, 1))
+        if size > 1:
+            op(grid.narrow(axis, 0, size - 1),
+               grid.narrow(axis, 1, size - 1),
+               out=out.narrow(axis, 1, size - 1))
+        grid = out
+    return grid
+
+
+def cell_labels(probs: torch.Tensor, highest: torch.Tensor, lowest: torch.Tensor,
+                margin: float = CELL_MARGIN) -> torch.Tensor:
+    """(R,) long: the label of all voxels of a cell, -1 where the bound does not decide.
+
+    Cells without an active corner hold no occupied voxel and get 0.
+
+    Args:
+        probs (torch.Tensor): (Q, K) class probabilities.
+        highest (torch.Tensor): (X, Y, Z, Q) mask logits, -inf at inactive voxels.
+        lowest (torch.Tensor): the same with +inf at inactive voxels.
+        margin (float): least lower bound of ``score_a - score_b``.
+    """
+    num_queries, num_classes = probs.shape
+    hi = _cell_reduce(highest, torch.maximum).view(-1, num_queries)
+    lo = _cell_reduce(lowest, torch.minimum).view(-1, num_queries)
+    empty = hi[:, 0] == float('-inf')
+    hi, lo = hi.sigmoid_(), lo.sigmoid_()
+    candidate = ((hi + lo) @ probs).argmax(1)  # (R,)
+    labels = torch.full_like(candidate, -1)
+    order = candidate.argsort()
+    counts = torch.bincount(candidate, minlength=num_classes).tolist()
+    for label, cells in zip(range(num_classes), order.split(counts)):
+        if cells.numel() == 0:
+            continue
+        gain = probs[:, label:label + 1] - probs  # (Q, K): p_qa - p_qb
+        whole = 2 * cells.numel() > candidate.numel()  # no gather for the dominant class
+        cell_lo, cell_hi = (lo, hi) if whole else (lo[cells], hi[cells])
+        bound = cell_lo @ gain.clamp(min=0) - cell_hi @ (-gain).clamp(min=0)
+        bound[:, label] = float('inf')
+        decided = bound.min(1).values > margin
+        if whole:
+            decided = decided[cells]
+        labels[cells[decided]] = label
+    labels[empty] = 0
+    return labels
+
+
+def _block_logits(dense: torch.Tensor, cells: torch.Tensor, axes: List[_AxisCells],
+                  cell_shape: Sequence[int]) -> torch.Tensor:
+    """(C, f, f, f, Q) upsampled logits of the slots of cells (flat indices into R)."""
+    index = (cells // (cell_shape[1] * cell_shape[2]), cells // cell_shape[2] % cell_shape[1],
+             cells % cell_shape[2])
+    rows = dense.view(-1, dense.shape[-1])
+    _, size_y, size_z = dense.shape[:3]
+    corners = [[axis.low[i], axis.high[i]] for axis, i in zip(axes, index)]
+    block = torch.stack([
+        rows.index_select(0, (corners[0][cx] * size_y + corners[1][cy]) * size_z +
+                          corners[2][cz]) for cx in (0, 1) for cy in (0, 1) for cz in (0, 1)
+    ], 1).view(-1, 2, 2, 2, rows.shape[1])  # (C, x, y, z, Q)
+    for dim, (axis, i) in enumerate(zip(axes, index)):
+        upper = axis.upper[i]  # (C, f)
+        view = [-1] + [1] * 4
+        view[dim + 1] = upper.shape[1]
+        lower_half, upper_half = block.narrow(dim + 1, 0, 1), block.narrow(dim + 1, 1, 1)
+        block = torch.lerp(lower_half, upper_half, upper.view(view))
+    return block
 
 
 @torch.no_grad()
@@ -55,7 +150,7 @@ def semantic_from_sparse_masks(cls_logits: torch.Tensor,
                                coords: torch.Tensor,
                                spatial_shape: Sequence[int],
                                factor: int,
-                               chunk_size: int = 32768,
+                               chunk_size: int = 65536,
                                min_activity: float = 0.5) -> torch.Tensor:
     """Labels at ``factor`` times the mask-grid resolution.
 
@@ -65,27 +160,72 @@ def semantic_from_sparse_masks(cls_logits: torch.Tensor,
         coords (torch.Tensor): (V, 3) long mask-grid indices.
         spatial_shape (Sequence[int]): mask grid ``(X, Y, Z)``.
         factor (int): f.
-        chunk_size (int): output voxels per slab (at least one x-row). Defaults to 32768.
+        chunk_size (int): output voxels upsampled at a time (working set about
+            3 * Q * chunk_size floats). Defaults to 65536.
         min_activity (float): below it a voxel is empty. Defaults to 0.5.
 
     Returns:
         torch.Tensor: (fX, fY, fZ) uint8 labels.
     """
-    size_x, size_y, size_z = (int(s) for s in spatial_shape)
-    out_shape = (size_x * factor, size_y * factor, size_z * factor)
-    labels = torch.zeros(out_shape, dtype=torch.uint8, device=mask_logits.device)
-    probs = cls_logits.softmax(-1)[:, :-1]  # (Q, K)
-    slab = max(1, chunk_size // (out_shape[1] * out_shape[2]))
-    for start in range(0, out_shape[0], slab):
-        x_out = torch.arange(start, min(start + slab, out_shape[0]), device=labels.device)
-        low, _, _ = linear_taps((x_out[:1].float() + 0.5) / factor - 0.5, size_x)
-        _, high, _ = linear_taps((x_out[-1:].float() + 0.5) / factor - 0.5, size_x)
-        x_low, x_high = int(low), int(high)
-        logits, activity = _dense_rows(mask_logits, coords, x_low, x_high, spatial_shape)
-        logits = _upsample_slab(logits, x_out, x_low, size_x, factor)  # (Q, s, fY, fZ)
-        activity = _upsample_slab(activity[None], x_out, x_low, size_x, factor)[0]
-        keep = activity >= min_activity  # (s, fY, fZ)
-        masks = logits.div_(activity.clamp(min=min_activity)).sigmoid_()  # in place
-        scores = torch.einsum('qk,qsyz->syzk', probs, masks)  # (s, fY, fZ, K)
-        labels[x_out[0]:x_out[-1] + 1] = torch.where(keep, scores.argmax(-1), 0).to(torch.uint8)
+    shape = tuple(int(s) for s in spatial_shape)
+    out_shape = tuple(s * factor for s in shape)
+    cell_shape = tuple(s + 1 for s in shape)
+    device = mask_logits.device
+    num_queries = mask_logits.shape[0]
+    # one spare slot at the end takes the writes of block slots outside the grid
+    flat_labels = torch.zeros(out_shape[0] * out_shape[1] * out_shape[2] + 1,
+                              dtype=torch.uint8,
+                              device=device)
+    labels = flat_labels[:-1].view(out_shape)
+    if mask_logits.shape[1] == 0:
+        return labels
+    probs = cls_logits.softmax(-1)[:, :-1].to(mask_logits.dtype)  # (Q, K)
+    voxels = flat_cell_index(coords.long(), shape)
+    rows = mask_logits.t().contiguous()  # (V, Q)
+    grids = []
+    for fill in (0.0, float('-inf'), float('inf')):
+        grid = mask_logits.new_full((shape[0] * shape[1] * shape[2], num_queries), fill)
+        grid.index_copy_(0, voxels, rows)
+        grids.append(grid.view(*shape, num_queries))
+    dense, highest, lowest = grids
+    axes = [_AxisCells(size, factor, device) for size in shape]
+
+    # activity of every output voxel, separably (z first: the innermost gathers while small;
+    # exact for f = 2, 4, whose weights are dyadic)
+    activity = mask_logits.new_zeros(shape)
+    activity.view(-1)[voxels] = 1.0
+    for dim, axis in reversed(list(enumerate(axes))):
+        low, high, upper = axis.voxel_taps()
+        view = [1, 1, 1]
+        view[dim] = -1
+        activity = torch.lerp(
+            activity.index_select(dim, low), activity.index_select(dim, high),
+            upper.to(activity.dtype).view(view))
+    keep = activity >= min_activity  # (fX, fY, fZ)
+
+    decided = cell_labels(probs, highest, lowest).view(cell_shape)
+    del highest, lowest
+    voxel_labels = decided.to(torch.int16)
+    for dim, axis in reversed(list(enumerate(axes))):
+        voxel_labels = voxel_labels.index_select(dim, axis.cell)  # the label of the voxel's cell
+    labels.copy_(torch.where(keep, voxel_labels.clamp(min=0), 0))
+    del voxel_labels
+
+    undecided = (decided.view(-1) < 0).nonzero().squeeze(1)
+    flat_activity = activity.view(-1)
+    flat_keep = torch.cat((keep.view(-1), keep.new_zeros(1)))
+    spare = flat_labels.numel() - 1
+    for cells in undecided.split(max(1, chunk_size // factor**3)):
+        index = (cells // (cell_shape[1] * cell_shape[2]),
+                 cells // cell_shape[2] % cell_shape[1], cells % cell_shape[2])
+        out = [axis.output[i] for axis, i in zip(axes, index)]  # (C, f) each, -1 for none
+        target = (out[0][:, :, None, None] * out_shape[1] + out[1][:, None, :, None]) * \
+            out_shape[2] + out[2][:, None, None, :]
+        outside = (out[0][:, :, None, None] < 0) | (out[1][:, None, :, None] < 0) | \
+            (out[2][:, None, None, :] < 0)
+        target = torch.where(outside, spare, target).view(-1)  # (C f^3,)
+        masks = _block_logits(dense, cells, axes, cell_shape).view(-1, num_queries)
+        masks.div_(flat_activity[target.clamp(max=spare - 1)].clamp(min=min_activity)[:, None])
+        best = (masks.sigmoid_() @ probs).argmax(1).to(torch.uint8)
+        flat_labels[target] = torch.where(flat_keep[target], best, 0)
     return labels

@@ -123,6 +123,7 @@ class SparseFeaturePyramid(BaseModule):
         if not bool(found.all()):
             raise ValueError(f'sparse_feature_pyramid.py: {int((~found).sum())} encoder voxels '
                              'of a finer level have no active parent at the coarser level')
-        feats = upsample(coarse, coords).index_add(0, rows, lateral)  # (V_f, C)
-        count = torch.ones_like(feats[:, :1]).index_add(0, rows, torch.ones_like(lateral[:, :1]))
+        feats = upsample(coarse, coords)  # (V_f, C)
+        feats = feats.index_add(0, rows, lateral.to(feats.dtype))  # autocast: lateral may be bf16
+        count = torch.ones_like(feats[:, :1]).index_add(0, rows, torch.ones_like(feats[rows, :1]))
         return coords, feats / count  # the mean where lateral and upsampled coincide

@@ -70,16 +70,30 @@ def dense_sparse_conv(conv: spconv.conv.SparseConvolution,
     return result
 
 
+def _float32_features(x: spconv.SparseConvTensor) -> spconv.SparseConvTensor:
+    """``x`` with float32 features (the same tensor when they already are)."""
+    return x if x.features.dtype == torch.float32 else x.replace_feature(x.features.float())
+
+
 class _DenseOnCPU:
-    """Mixin: the dense path of :func:`dense_sparse_conv` on CPU for dense enough inputs."""
+    """Mixin: the dense path of :func:`dense_sparse_conv` on CPU for dense enough inputs.
+
+    On CPU the convolution always runs in float32 outside autocast: spconv's CPU kernels have
+    no bfloat16 (``KeyError: torch.bfloat16``), and the dense path keeps the same numbers as
+    the sparse one. On CUDA, autocast and spconv's own fp16 path apply unchanged.
+    """
 
     dense_threshold: Optional[float] = DENSE_THRESHOLD
 
     def forward(self, x: spconv.SparseConvTensor) -> spconv.SparseConvTensor:
-        if (self.dense_threshold is None or x.features.is_cuda or self.dilation != [1, 1, 1]
-                or active_share(x) < self.dense_threshold):
+        if x.features.is_cuda:
             return super().forward(x)
-        return dense_sparse_conv(self, x)
+        with torch.autocast('cpu', enabled=False):
+            x = _float32_features(x)
+            if (self.dense_threshold is None or self.dilation != [1, 1, 1]
+                    or active_share(x) < self.dense_threshold):
+                return super().forward(x)
+            return dense_sparse_conv(self, x)
 
 
 class SubMConv3d(_DenseOnCPU, spconv.SubMConv3d):

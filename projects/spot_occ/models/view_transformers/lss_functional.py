@@ -200,7 +200,9 @@ def depth_loss(gt_depth: torch.Tensor, depth_probs: torch.Tensor, depth_min: flo
     """BCE between predicted depth distributions and the one-hot GT depth bin.
 
     Patches without LiDAR depth or with depth outside the bins are ignored; the summed BCE
-    is divided by the number of valid patches.
+    is divided by the number of valid patches. It is computed in float32 with autocast off
+    (``F.binary_cross_entropy`` on probabilities is refused by CUDA autocast, and a bf16/fp16
+    log of a clamped probability loses the small ones).
 
     Args:
         gt_depth (torch.Tensor): (B, N, H, W) metric depth, 0 where no LiDAR point.
@@ -219,7 +221,8 @@ def depth_loss(gt_depth: torch.Tensor, depth_probs: torch.Tensor, depth_min: flo
                          f'match depth predictions {tuple(depth_probs.shape)}')
     bins = torch.floor((depth - depth_min) / depth_step).long()  # (B, N, h, w)
     valid = (depth > 0) & (bins >= 0) & (bins < num_bins)
-    target = F.one_hot(bins[valid], num_bins).to(depth_probs.dtype)  # (M, D)
-    probs = depth_probs.permute(0, 1, 3, 4, 2)[valid]  # (M, D)
-    loss = F.binary_cross_entropy(probs.clamp(1e-6, 1 - 1e-6), target, reduction='sum')
+    probs = depth_probs.permute(0, 1, 3, 4, 2)[valid].float()  # (M, D)
+    target = F.one_hot(bins[valid], num_bins).to(probs.dtype)  # (M, D)
+    with torch.autocast(probs.device.type, enabled=False):
+        loss = F.binary_cross_entropy(probs.clamp(1e-6, 1 - 1e-6), target, reduction='sum')
     return loss / max(1.0, float(valid.sum()))

@@ -1,0 +1,106 @@
+"""The output stage: labels equal the voxel-by-voxel definition, whole cells decided exactly."""
+import pytest
+import torch
+
+from projects.spot_occ.models.layers import semantic_inference
+from projects.spot_occ.models.layers.position_encoding import grid_coords
+from projects.spot_occ.models.layers.semantic_inference import (_AxisCells, cell_labels,
+                                                                semantic_from_sparse_masks)
+from projects.spot_occ.models.layers.sparse_trilinear import (dense_index_grid, interpolate_sparse,
+                                                              linear_taps, trilinear_corners)
+from projects.spot_occ.models.losses.point_sampling import gt_voxels_to_grid_points
+from tests.conftest import DEVICES
+
+
+def reference(cls_logits, mask_logits, coords, shape, factor, min_activity=0.5):
+    """Labels, top-2 score margins and activities, one output voxel at a time (float64)."""
+    out_shape = [s * factor for s in shape]
+    flat = torch.arange(out_shape[0] * out_shape[1] * out_shape[2])
+    cells, weights = trilinear_corners(gt_voxels_to_grid_points(flat, out_shape, factor), shape)
+    rows = dense_index_grid(coords, shape)[cells]
+    weights = weights.double()
+    activity = (weights * (rows >= 0)).sum(-1)
+    logits = interpolate_sparse(mask_logits.double(), rows, weights, min_activity)
+    scores = cls_logits.double().softmax(-1)[:, :-1].t() @ logits.sigmoid()  # (K, N)
+    top2 = scores.topk(2, dim=0).values
+    labels = torch.where(activity >= min_activity, scores.argmax(0), 0)
+    return labels.view(out_shape), (top2[0] - top2[1]).view(out_shape), activity.view(out_shape)
+
+
+def random_case(shape, num_queries, num_classes, fraction, scale, seed):
+    gen = torch.Generator().manual_seed(seed)
+    coords = grid_coords(shape)
+    coords = coords[torch.randperm(coords.shape[0], generator=gen)[:int(fraction * len(coords))]]
+    cls_logits = 2 * torch.randn(num_queries, num_classes + 1, generator=gen)
+    mask_logits = scale * torch.randn(num_queries, coords.shape[0], generator=gen)
+    return cls_logits, mask_logits, coords
+
+
+@pytest.mark.parametrize('device', DEVICES)
+@pytest.mark.parametrize('factor', [1, 2, 3, 4])
+@pytest.mark.parametrize('fraction', [0.4, 1.0])
+def test_labels_equal_the_voxel_by_voxel_definition(factor, fraction, device):
+    shape = (5, 4, 3)
+    cls_logits, mask_logits, coords = random_case(shape, 7, 5, fraction, 3.0, seed=factor)
+    labels = semantic_from_sparse_masks(cls_logits.to(device), mask_logits.to(device),
+                                        coords.to(device), shape, factor, chunk_size=40).cpu()
+    expected, margin, activity = reference(cls_logits, mask_logits, coords, shape, factor)
+    assert labels.shape == expected.shape and labels.dtype == torch.uint8
+    near_tie = (margin < 1e-4) | ((activity - 0.5).abs() < 1e-6)
+    wrong = (labels.long() != expected) & ~near_tie
+    assert not wrong.any(), f'{int(wrong.sum())} labels differ, e.g. at {wrong.nonzero()[:3]}'
+    assert labels.unique().numel() > 2  # not a constant field
+
+
+def smooth_case(shape, seed):
+    """Queries that own half-spaces, as a trained model's do: most cells are decided."""
+    gen = torch.Generator().manual_seed(seed)
+    coords = grid_coords(shape)
+    normals = torch.randn(6, 3, generator=gen)
+    centres = torch.rand(6, 3, generator=gen) * torch.tensor(shape).float()  # on the planes
+    mask_logits = 4 * ((coords.float() - centres[:, None]) * normals[:, None]).sum(-1)
+    cls_logits = torch.full((6, 5), -4.0)
+    cls_logits[torch.arange(6), torch.arange(6) % 5] = 4.0
+    return cls_logits, mask_logits, coords
+
+
+def test_decided_cells_equal_the_exact_path(monkeypatch):
+    shape, factor = (8, 7, 4), 4
+    cls_logits, mask_logits, coords = smooth_case(shape, seed=0)
+    labels = semantic_from_sparse_masks(cls_logits, mask_logits, coords, shape, factor)
+
+    probs = cls_logits.softmax(-1)[:, :-1]
+    dense = torch.zeros(*shape, 6)
+    dense[tuple(coords.t())] = mask_logits.t()
+    decided = cell_labels(probs, dense, dense)
+    assert (decided >= 0).float().mean() > 0.5 and (decided < 0).any()  # both paths run
+
+    monkeypatch.setattr(semantic_inference, 'CELL_MARGIN', float('inf'))  # nothing decided
+    exact = semantic_from_sparse_masks(cls_logits, mask_logits, coords, shape, factor)
+    assert torch.equal(labels, exact)
+    expected, margin, _ = reference(cls_logits, mask_logits, coords, shape, factor)
+    assert not ((labels.long() != expected) & (margin >= 1e-4)).any()
+
+
+def test_cell_without_active_corner_is_empty_and_no_voxels_give_zeros():
+    probs = torch.full((2, 3), 1 / 3)
+    dense = torch.zeros(2, 2, 2, 2)
+    inactive = torch.full_like(dense, float('-inf'))
+    assert cell_labels(probs, inactive, -inactive).eq(0).all()
+    labels = semantic_from_sparse_masks(torch.zeros(2, 4), torch.zeros(2, 0),
+                                        torch.zeros(0, 3, dtype=torch.long), (2, 3, 2), 2)
+    assert labels.shape == (4, 6, 4) and not labels.any()
+
+
+@pytest.mark.parametrize('size, factor', [(1, 4), (5, 1), (5, 2), (6, 3), (7, 4)])
+def test_axis_cells_sample_like_pytorch(size, factor):
+    axis = _AxisCells(size, factor, 'cpu')
+    low, high, upper = axis.voxel_taps()
+    src = (torch.arange(size * factor).float() + 0.5) / factor - 0.5
+    ref_low, ref_high, ref_upper = linear_taps(src, size)
+    values = torch.randn(size, dtype=torch.float64)
+    torch.testing.assert_close(
+        torch.lerp(values[low], values[high], upper.double()),
+        torch.lerp(values[ref_low], values[ref_high], ref_upper.double()))
+    slots = axis.output[axis.output >= 0]
+    assert torch.equal(slots.sort().values, torch.arange(size * factor))  # a partition
