@@ -51,6 +51,8 @@ def main(argv=None):
                 f'but got {optim_wrapper}.')
             cfg.optim_wrapper.type = 'AmpOptimWrapper'
             cfg.optim_wrapper.loss_scale = 'dynamic'
+        if cfg.optim_wrapper.get('clip_grad'):  # fp16 overflow is the loss scaler's to skip
+            cfg.optim_wrapper.clip_grad.error_if_nonfinite = False
 
     if args.auto_scale_lr:
         if 'auto_scale_lr' not in cfg or 'base_batch_size' not in cfg.auto_scale_lr:

@@ -3,9 +3,14 @@ _base_ = ['mmdet3d::_base_/default_runtime.py']
 
 custom_imports = dict(imports=['projects.spot_occ'], allow_failed_imports=False)
 
+# checkpoints written atomically, with the RNG states that make --resume continue the same run
 default_hooks = dict(
     logger=dict(type='LoggerHook', interval=50),
-    checkpoint=dict(type='CheckpointHook', interval=1, max_keep_ckpts=3))
+    checkpoint=dict(type='AtomicCheckpointHook', interval=1, max_keep_ckpts=3))
+custom_hooks = [dict(type='RNGStateHook')]
+# Same seed, same run (README, "Reproducibility and failure behaviour"). On GPU add
+# randomness.deterministic=True for bit-identical runs on one device (slower kernels).
+randomness = dict(seed=0)
 # mmdet3d's Det3DVisualizationHook stays (it draws nothing unless draw=True); occupancy pictures
 # come from tools/visualize.py.
 # nccl on GPU clusters; tools/train.py switches to gloo (and logs it) on machines without CUDA.

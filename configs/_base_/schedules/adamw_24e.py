@@ -7,7 +7,9 @@ lr_steps = [20, 23]
 optim_wrapper = dict(
     type='OptimWrapper',
     optimizer=dict(type='AdamW', lr=lr, weight_decay=0.01),
-    clip_grad=dict(max_norm=35, norm_type=2),
+    # error_if_nonfinite: a NaN/inf gradient norm stops the step before it is applied
+    # (SPOTOcc.non_finite; tools/train.py --amp turns it off, the loss scaler handles overflow)
+    clip_grad=dict(max_norm=35, norm_type=2, error_if_nonfinite=True),
     # no weight decay on norms and on the head's query / level / DN label embeddings
     paramwise_cfg=dict(
         norm_decay_mult=0.0,

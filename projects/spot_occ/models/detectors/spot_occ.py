@@ -9,8 +9,11 @@ import numpy as np
 import torch
 from mmdet3d.registry import MODELS
 from mmdet3d.structures import Det3DDataSample
+from mmengine.logging import MessageHub, print_log
 from mmengine.model import BaseModel
+from mmengine.optim import OptimWrapper
 
+from ...engine.divergence import DivergenceError, divergence_message, non_finite_terms
 from ..utils.sparse_voxels import SparseVoxels
 
 CAMERA_KEYS = ('cam2img', 'cam2lidar', 'img_aug_matrix')
@@ -46,6 +49,12 @@ class SPOTOcc(BaseModel):
         sparse_pyramid (dict): ``SparseFeaturePyramid`` config.
         occ_head (dict): ``SPOTHead`` config.
         data_preprocessor (dict, optional): ``SPOTOccDataPreprocessor`` config.
+        non_finite (str): a training step whose loss terms or gradient norm are not finite
+            (the norm is checked where the optimiser's ``clip_grad`` has
+            ``error_if_nonfinite=True``, as the schedules set) is never applied: ``'raise'``
+            stops with a :class:`DivergenceError` naming the iteration, the terms and the last
+            good checkpoint; ``'skip'`` drops the step, logs it and counts it in the message
+            hub's ``skipped_steps``. Defaults to ``'raise'``.
         init_cfg (dict, optional): initialisation config. Defaults to None.
     """
 
@@ -58,16 +67,46 @@ class SPOTOcc(BaseModel):
                  sparse_pyramid: dict,
                  occ_head: dict,
                  data_preprocessor: Optional[dict] = None,
+                 non_finite: str = 'raise',
                  init_cfg: dict = None) -> None:
+        if non_finite not in ('raise', 'skip'):
+            raise ValueError(f"spot_occ.py: non_finite must be 'raise' or 'skip', got "
+                             f'{non_finite!r}')
         if isinstance(data_preprocessor, dict):  # mmengine would look in its root registry
             data_preprocessor = MODELS.build(data_preprocessor)
         super().__init__(data_preprocessor=data_preprocessor, init_cfg=init_cfg)
+        self.non_finite = non_finite
         self.img_backbone = MODELS.build(img_backbone)
         self.img_neck = MODELS.build(img_neck)
         self.view_transformer = MODELS.build(view_transformer)
         self.sparse_encoder = MODELS.build(sparse_encoder)
         self.sparse_pyramid = MODELS.build(sparse_pyramid)
         self.occ_head = MODELS.build(occ_head)
+
+    def train_step(self, data: Union[dict, tuple, list],
+                   optim_wrapper: OptimWrapper) -> Dict[str, torch.Tensor]:
+        """``BaseModel.train_step`` that never applies a non-finite step (``non_finite``)."""
+        with optim_wrapper.optim_context(self):
+            data = self.data_preprocessor(data, True)
+            losses = self._run_forward(data, mode='loss')
+        parsed_losses, log_vars = self.parse_losses(losses)
+        bad = non_finite_terms(log_vars)
+        if not bad:
+            try:
+                optim_wrapper.update_params(parsed_losses)
+                return log_vars
+            except RuntimeError as error:  # clip_grad_norm_(error_if_nonfinite=True)
+                if 'non-finite' not in str(error):
+                    raise
+                optim_wrapper.zero_grad()
+                bad = {'gradient norm': float('nan')}
+        message = divergence_message(bad)
+        if self.non_finite == 'raise':
+            raise DivergenceError(f'spot_occ.py: {message}')
+        hub = MessageHub.get_current_instance()
+        hub.update_info('skipped_steps', (hub.get_info('skipped_steps') or 0) + 1)
+        print_log(f'spot_occ.py: skipped a step ({message})', logger='current', level=30)
+        return log_vars
 
     def extract_img_feat(self, img: torch.Tensor) -> torch.Tensor:
         """(B, N, 3, H, W) images -> (B, N, C_img, h, w) neck features."""

@@ -69,6 +69,12 @@ class _AxisCells:
         return self.low[cell], self.high[cell], self.upper[cell, slot]
 
 
+def _times(rows: torch.Tensor, matrix: torch.Tensor) -> torch.Tensor:
+    """``rows @ matrix`` for (n, Q) x (Q, K) with a few columns K, computed as the transposed
+    product (MKL runs the skinny (n, Q) @ (Q, 17) about 1.8x slower); an (n, K) view."""
+    return torch.mm(matrix.t(), rows.t()).t()
+
+
 def _cell_reduce(grid: torch.Tensor, op) -> torch.Tensor:
     """``op`` over every cell's corners: (X, Y, Z, Q) -> (X + 1, Y + 1, Z + 1, Q)."""
     for axis in range(3):
@@ -103,7 +109,7 @@ def cell_labels(probs: torch.Tensor, highest: torch.Tensor, lowest: torch.Tensor
     lo = _cell_reduce(lowest, torch.minimum).view(-1, num_queries)
     empty = hi[:, 0] == float('-inf')
     hi, lo = hi.sigmoid_(), lo.sigmoid_()
-    candidate = ((hi + lo) @ probs).argmax(1)  # (R,)
+    candidate = _times(hi + lo, probs).argmax(1)  # (R,)
     labels = torch.full_like(candidate, -1)
     order = candidate.argsort()
     counts = torch.bincount(candidate, minlength=num_classes).tolist()
@@ -113,7 +119,7 @@ def cell_labels(probs: torch.Tensor, highest: torch.Tensor, lowest: torch.Tensor
         gain = probs[:, label:label + 1] - probs  # (Q, K): p_qa - p_qb
         whole = 2 * cells.numel() > candidate.numel()  # no gather for the dominant class
         cell_lo, cell_hi = (lo, hi) if whole else (lo[cells], hi[cells])
-        bound = cell_lo @ gain.clamp(min=0) - cell_hi @ (-gain).clamp(min=0)
+        bound = _times(cell_lo, gain.clamp(min=0)) - _times(cell_hi, (-gain).clamp(min=0))
         bound[:, label] = float('inf')
         decided = bound.min(1).values > margin
         if whole:
@@ -226,6 +232,6 @@ def semantic_from_sparse_masks(cls_logits: torch.Tensor,
         target = torch.where(outside, spare, target).view(-1)  # (C f^3,)
         masks = _block_logits(dense, cells, axes, cell_shape).view(-1, num_queries)
         masks.div_(flat_activity[target.clamp(max=spare - 1)].clamp(min=min_activity)[:, None])
-        best = (masks.sigmoid_() @ probs).argmax(1).to(torch.uint8)
+        best = _times(masks.sigmoid_(), probs).argmax(1).to(torch.uint8)
         flat_labels[target] = torch.where(flat_keep[target], best, 0)
     return labels
