@@ -7,7 +7,8 @@ custom_imports = dict(imports=['projects.spot_occ'], allow_failed_imports=False)
 default_hooks = dict(
     logger=dict(type='LoggerHook', interval=50),
     checkpoint=dict(type='AtomicCheckpointHook', interval=1, max_keep_ckpts=3))
-custom_hooks = [dict(type='RNGStateHook')]
+# SkippedSamplesHook: with skip_bad_samples=True, the skipped files and why, after every epoch
+custom_hooks = [dict(type='RNGStateHook'), dict(type='SkippedSamplesHook')]
 # Same seed, same run (README, "Reproducibility and failure behaviour"). On GPU add
 # randomness.deterministic=True for bit-identical runs on one device (slower kernels).
 randomness = dict(seed=0)

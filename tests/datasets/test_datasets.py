@@ -1,18 +1,25 @@
 """The registered datasets on tiny hand-made dataset trees."""
+import contextlib
+import logging
 import os
 import os.path as osp
+from types import SimpleNamespace
 
 import cv2
 import mmengine
 import numpy as np
 import pytest
 import torch
+from mmengine.dataset import pseudo_collate
+from mmengine.logging import MMLogger
 
-from projects.spot_occ.datasets import NuScenesOccDataset, SemanticKittiOccDataset
+from projects.spot_occ.datasets import CorruptFileError, NuScenesOccDataset, SemanticKittiOccDataset
+from projects.spot_occ.datasets.base_occ_dataset import read_skip_log
 from projects.spot_occ.datasets.class_names import NUSCENES_CAMERAS
 from projects.spot_occ.datasets.transforms import (BEVAugmentation, ImageAugmentation,
                                                    LoadDepthFromPoints, LoadMultiViewImages,
                                                    LoadOccupancyGT, PackOccInputs)
+from projects.spot_occ.engine import SkippedSamplesHook
 
 GRID = (8, 8, 4)
 
@@ -93,18 +100,80 @@ def test_nuscenes_dataset_bad_infos(nus_tree, tmp_path):
         NuScenesOccDataset(ann_file=str(tmp_path / 'nolist.pkl'), data_root=root)
 
 
-def test_skip_bad_samples(nus_tree):
+def _skipping_dataset(nus_tree, **kwargs):
     root, occ_root, _ = nus_tree
-    os.remove(osp.join(root, 'samples', 'CAM_BACK', '0.jpg'))
-    kwargs = dict(
+    return NuScenesOccDataset(
         ann_file='infos.pkl',
         data_root=root,
         occ_root=occ_root,
-        pipeline=_pipeline('nuscenes', 6, 5))
+        pipeline=_pipeline('nuscenes', 6, 5),
+        **kwargs)
+
+
+def _truncate(path, num_bytes):
+    with open(path, 'rb') as file:
+        data = file.read()
+    with open(path, 'wb') as file:
+        file.write(data[:num_bytes])
+
+
+@contextlib.contextmanager
+def _warnings_logged():
+    """The messages of the WARNINGs logged by the current MMLogger inside the block."""
+    records = []
+    handler = logging.Handler(logging.WARNING)
+    handler.emit = lambda record: records.append(record.getMessage())
+    logger = MMLogger.get_current_instance()
+    logger.addHandler(handler)
+    try:
+        yield records
+    finally:
+        logger.removeHandler(handler)
+
+
+def test_skip_bad_samples(nus_tree):
+    root, _, _ = nus_tree
+    os.remove(osp.join(root, 'samples', 'CAM_BACK', '0.jpg'))
     with pytest.raises(FileNotFoundError, match='CAM_BACK/0.jpg'):
-        NuScenesOccDataset(**kwargs)[0]
-    dataset = NuScenesOccDataset(skip_bad_samples=True, **kwargs)
+        _skipping_dataset(nus_tree)[0]
+    dataset = _skipping_dataset(nus_tree, skip_bad_samples=True)
     assert dataset[0]['data_samples'].sample_idx == 1 and dataset.num_skipped == 1
+    os.remove(dataset.skip_log_path)
+
+
+def test_skipped_files_are_logged_once_and_recorded(nus_tree):
+    root, _, _ = nus_tree
+    bad = osp.join(root, 'samples', 'CAM_BACK', '0.jpg')
+    _truncate(bad, 100)
+    with pytest.raises(CorruptFileError, match='CAM_BACK/0.jpg: truncated JPEG'):
+        _skipping_dataset(nus_tree)[0]
+    dataset = _skipping_dataset(nus_tree, skip_bad_samples=True)
+    with _warnings_logged() as warnings:
+        assert [dataset[i]['data_samples'].sample_idx for i in (0, 1, 0)] == [1, 1, 1]
+    assert dataset.num_skipped == 2  # sample 0 twice, one file
+    assert len(warnings) == 1 and 'skipped sample 0' in warnings[0] and bad in warnings[0]
+    assert list(read_skip_log(dataset.skip_log_path)) == [bad]
+    assert 'truncated JPEG' in read_skip_log(dataset.skip_log_path)[bad]
+    os.remove(dataset.skip_log_path)
+
+
+def test_skips_in_loader_workers_reach_the_end_of_epoch_report(nus_tree):
+    root, _, _ = nus_tree
+    bad = osp.join(root, 'samples', 'CAM_FRONT', '1.jpg')
+    _truncate(bad, 0)
+    dataset = _skipping_dataset(nus_tree, skip_bad_samples=True)
+    loader = torch.utils.data.DataLoader(
+        dataset, batch_size=1, num_workers=2, collate_fn=pseudo_collate)
+    assert sorted(batch['data_samples'][0].sample_idx for batch in loader) == [0, 0]
+    assert dataset.skipped_files == {}  # the skips happened in the worker processes
+    reports = []
+    runner = SimpleNamespace(
+        train_loop=SimpleNamespace(dataloader=loader),
+        logger=SimpleNamespace(warning=reports.append))
+    SkippedSamplesHook().after_train_epoch(runner)
+    assert len(reports) == 1 and 'has skipped 1 file(s)' in reports[0]
+    assert reports[0].endswith(f'\n  {bad}: empty image file (0 bytes)')
+    os.remove(dataset.skip_log_path)
 
 
 def _kitti_tree(root, frames=(0, 5), sequence='08'):

@@ -4,7 +4,7 @@ import os.path as osp
 import numpy as np
 import pytest
 
-from projects.spot_occ.datasets.io import (load_nuscenes_occupancy, load_points,
+from projects.spot_occ.datasets.io import (CorruptFileError, load_nuscenes_occupancy, load_points,
                                            load_semantickitti_voxels, majority_vote, pack_bits,
                                            read_kitti_calib, unpack_bits, write_nuscenes_occupancy,
                                            write_semantickitti_prediction)
@@ -175,18 +175,38 @@ def test_kitti_prediction_writer(tmp_path):
     assert np.fromfile(str(path), np.uint16).sum() == 0  # the old file is intact
 
 
+P_VALUES = '50 0 32 1 0 50 16 0 0 0 1 0'  # fx = fy = 50, cx = 32, cy = 16, tx = 1
+TR_VALUES = '0 -1 0 0 0 0 -1 7 1 0 0 0'  # velodyne -> camera axes, ty = 7
+
+
 def test_read_kitti_calib(tmp_path):
     path = tmp_path / 'calib.txt'
-    values = ' '.join(str(v) for v in range(12))
-    path.write_text(f'P0: {values}\nP2: {values}\nTr: {values}\n\n')
+    path.write_text(f'P0: {P_VALUES}\nP2: {P_VALUES}\nTr: {TR_VALUES}\n\n')
     calib = read_kitti_calib(str(path))
     assert calib['P2'].shape == (4, 4) and calib['Tr'][1, 3] == 7 and calib['Tr'][3, 3] == 1
-    path.write_text(f'P2: {values}\n')
-    with pytest.raises(ValueError, match=r"calib\.txt.*'Tr'"):
+    assert calib['P2'][0, 3] == 1 and sorted(calib) == ['P0', 'P2', 'Tr']
+    path.write_text(f'P2: {P_VALUES}\n')
+    with pytest.raises(CorruptFileError, match=r"calib\.txt: calibration key 'Tr'"):
         read_kitti_calib(str(path))
     path.write_text('P2: 1 2 3\n')
-    with pytest.raises(ValueError, match='calib.txt:1'):
+    with pytest.raises(CorruptFileError, match='calib.txt: line 1: expected'):
         read_kitti_calib(str(path))
+
+
+@pytest.mark.parametrize('p2, tr, message', [
+    ('50 0 32 1 0 -50 16 0 0 0 1 0', TR_VALUES, 'P2: focal lengths fx=50, fy=-50'),
+    ('50 0 32 1 0 50 16 0 50 0 32 0', TR_VALUES, 'P2: the 3x3 intrinsics are singular'),
+    ('50 0 32 1 0 nan 16 0 0 0 1 0', TR_VALUES, 'calib.txt: line 1: P2 holds NaN or inf'),
+    (P_VALUES, '0 -2 0 0 0 0 -1 7 1 0 0 0', 'Tr: rotation determinant is 2'),
+    (P_VALUES, '0 1 0 0 0 0 -1 7 1 0 0 0', 'Tr: rotation determinant is -1'),
+    (P_VALUES, '1 0.5 0 0 0 1 0 0 0 0 1 0', 'Tr: rotation is not orthonormal'),
+])
+def test_read_kitti_calib_rejects_bad_matrices(tmp_path, p2, tr, message):
+    path = tmp_path / 'calib.txt'
+    path.write_text(f'P2: {p2}\nTr: {tr}\n')
+    with pytest.raises(CorruptFileError, match=message) as err:
+        read_kitti_calib(str(path))
+    assert str(err.value).startswith(str(path))
 
 
 def test_load_points(tmp_path):
@@ -217,7 +237,18 @@ def test_v2_info_cameras_of_the_real_nuscenes_sample(tmp_path):
     assert np.allclose(cameras['cam2img'][:, 3], [0, 0, 0, 1])
     bad = tmp_path / 'bad.pkl'
     bad.write_bytes(pickle.dumps({'data_list': [{'images': {'CAM_FRONT': {'cam2img': 1}}}]}))
-    with pytest.raises(ValueError, match='bad.pkl: camera CAM_FRONT lacks'):
+    with pytest.raises(CorruptFileError, match=r'bad.pkl: data_list\[0\]: camera CAM_FRONT lacks'):
         load_v2_info_cameras(str(bad))
     with pytest.raises(ValueError, match=r'no data_list\[3\]'):
         load_v2_info_cameras(osp.join(REAL_SAMPLES, 'nuscenes', 'nus_info.pkl'), index=3)
+
+
+def test_corrupt_file_error_is_caught_as_before_and_survives_workers():
+    import pickle
+    err = CorruptFileError('a/b.bin', 'truncated')
+    assert isinstance(err, ValueError) and isinstance(err, OSError)
+    assert str(err) == 'a/b.bin: truncated' and err.path == 'a/b.bin'
+    copy = pickle.loads(pickle.dumps(err))  # how a worker's error travels
+    assert str(copy) == str(err) and copy.path == 'a/b.bin'
+    # torch re-raises a worker's error as exc_type(message)
+    assert str(CorruptFileError('a/b.bin: truncated')) == 'a/b.bin: truncated'

@@ -2,8 +2,9 @@
 from .class_names import (IGNORE_INDEX, KITTI_CLASS_WEIGHTS, KITTI_LEARNING_MAP,
                           KITTI_LEARNING_MAP_INV, KITTI_OCC_CLASSES, KITTI_SPLITS, NUSCENES_CAMERAS,
                           NUSCENES_CLASS_WEIGHTS, NUSCENES_OCC_CLASSES)
-from .io import (load_nuscenes_occupancy, load_points, load_semantickitti_voxels, majority_vote,
-                 pack_bits, read_kitti_calib, unpack_bits, write_nuscenes_occupancy,
+from .image_io import load_image
+from .io import (CorruptFileError, load_nuscenes_occupancy, load_points, load_semantickitti_voxels,
+                 majority_vote, pack_bits, read_kitti_calib, unpack_bits, write_nuscenes_occupancy,
                  write_semantickitti_prediction)
 from .nuscenes_occ_dataset import NuScenesOccDataset
 from .semantickitti_occ_dataset import SemanticKittiOccDataset
@@ -15,7 +16,7 @@ __all__ = [
     'BEVAugmentation', 'LoadOccupancyGT', 'LoadDepthFromPoints', 'PackOccInputs', 'FlatImages',
     'load_nuscenes_occupancy', 'write_nuscenes_occupancy', 'load_semantickitti_voxels',
     'write_semantickitti_prediction', 'read_kitti_calib', 'load_points', 'pack_bits', 'unpack_bits',
-    'majority_vote', 'IGNORE_INDEX', 'NUSCENES_OCC_CLASSES', 'KITTI_OCC_CLASSES',
-    'NUSCENES_CAMERAS', 'KITTI_LEARNING_MAP', 'KITTI_LEARNING_MAP_INV', 'NUSCENES_CLASS_WEIGHTS',
-    'KITTI_CLASS_WEIGHTS', 'KITTI_SPLITS'
+    'majority_vote', 'load_image', 'CorruptFileError', 'IGNORE_INDEX', 'NUSCENES_OCC_CLASSES',
+    'KITTI_OCC_CLASSES', 'NUSCENES_CAMERAS', 'KITTI_LEARNING_MAP', 'KITTI_LEARNING_MAP_INV',
+    'NUSCENES_CLASS_WEIGHTS', 'KITTI_CLASS_WEIGHTS', 'KITTI_SPLITS'
 ]

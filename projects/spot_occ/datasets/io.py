@@ -1,4 +1,8 @@
-"""Readers and writers of the on-disk occupancy formats (numpy only, no mmdet3d needed).
+"""Readers and writers of the on-disk formats (numpy only, no mmdet3d needed).
+
+Every reader checks what it reads: a file that exists but is truncated, undecodable, of the
+wrong dtype or holds impossible values raises :class:`CorruptFileError` naming the file and
+what is wrong; a missing file raises ``FileNotFoundError`` naming it.
 
 Formats (REFERENCE section 6):
 
@@ -7,28 +11,76 @@ Formats (REFERENCE section 6):
 - SemanticKITTI ``.label``: uint16 raw ids, one per voxel, C order over ``[x, y, z]``;
   ``.invalid`` (and ``.bin``/``.occluded``): bit-packed uint8, most significant bit first.
 - KITTI ``calib.txt``: lines ``KEY: v0 v1 ...`` (P2 3x4 intrinsics, Tr 3x4 velodyne -> cam).
+- LiDAR ``.bin`` / ``.pcd.bin``: raw float32, ``num_features`` values per point.
 
 Every dense grid returned here is uint8 indexed ``[x, y, z]`` with 0 = empty, 255 = ignored.
-Glossary: R rows of a sparse file, (X, Y, Z) the dense grid shape.
+Glossary: R rows of a sparse file, (X, Y, Z) the dense grid shape, P points, F features per
+point, N cameras. Camera images: :mod:`.image_io`.
 """
 import json
 import os
 import os.path as osp
 import pickle
 import tempfile
-from typing import Callable, Dict, Mapping, Sequence, Tuple
+from typing import Callable, Dict, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
+from .calibration_checks import as_matrix, check_intrinsics, check_rigid
 from .class_names import IGNORE_INDEX, KITTI_LEARNING_MAP, KITTI_LEARNING_MAP_INV
 
 NUSCENES_OCC_SIZE = (512, 512, 40)
 KITTI_OCC_SIZE = (256, 256, 32)
+# No automotive LiDAR sees beyond a few hundred metres; a coordinate beyond 1 km is a wrong dtype
+# or damaged bytes, not a point.
+MAX_POINT_RANGE = 1000.0
 
 
-def _require_file(path: str) -> None:
+class CorruptFileError(ValueError, OSError):
+    """A data file that exists but is not what its reader expects.
+
+    Truncated, undecodable, of the wrong dtype, or holding impossible values. A subclass of both
+    ``ValueError`` and ``OSError``, so older ``except`` clauses and ``skip_bad_samples`` catch it.
+
+    Args:
+        path (str): the file.
+        problem (str, optional): what is wrong with it; the message is ``'{path}: {problem}'``.
+            None when ``path`` is the whole message (how ``torch`` re-raises the error of a
+            data loader worker). Defaults to None.
+    """
+
+    def __init__(self, path: str, problem: Optional[str] = None) -> None:
+        super().__init__(path if problem is None else f'{path}: {problem}')
+        self.path = None if problem is None else path
+        self.problem = problem
+        self._init_args = (path, problem)
+
+    def __reduce__(self):
+        return type(self), self._init_args
+
+
+def require_file(path: str) -> None:
+    """Raise ``FileNotFoundError`` naming ``path`` unless it is a file."""
     if not osp.isfile(path):
         raise FileNotFoundError(f'{path}: file not found')
+
+
+def load_pickle(path: str):
+    """Unpickle a file; damaged bytes raise :class:`CorruptFileError` naming the file.
+
+    Args:
+        path (str): the pickle file.
+
+    Returns:
+        The unpickled object.
+    """
+    require_file(path)
+    try:
+        with open(path, 'rb') as file:
+            return pickle.load(file)
+    except Exception as err:  # damaged bytes make the unpickler raise almost any error type
+        raise CorruptFileError(path,
+                               f'not a readable pickle ({type(err).__name__}: {err})') from err
 
 
 def _atomic_write(path: str, write: Callable) -> None:
@@ -104,14 +156,15 @@ def majority_vote(voxel_ids: np.ndarray, labels: np.ndarray,
 def _integer_columns(rows: np.ndarray, path: str) -> np.ndarray:
     """(R, 4) int64 ``[z, y, x, label]`` of a 4- or 7-column occupancy array."""
     if rows.ndim != 2 or rows.shape[1] not in (4, 7):
-        raise ValueError(f'{path}: expected an (N, 4) [z, y, x, label] or (N, 7) '
-                         f'[z, y, x, vx, vy, vz, label] array, got shape {rows.shape}')
+        raise CorruptFileError(
+            path, f'expected an (N, 4) [z, y, x, label] or (N, 7) [z, y, x, vx, vy, vz, label] '
+            f'array, got shape {rows.shape}')
     columns = rows[:, [0, 1, 2, rows.shape[1] - 1]]
     if columns.dtype.kind not in 'biuf':
-        raise ValueError(f'{path}: array dtype {rows.dtype} is not numeric')
+        raise CorruptFileError(path, f'array dtype {rows.dtype} is not numeric')
     if np.issubdtype(columns.dtype, np.floating):
         if not np.all(np.isfinite(columns)) or np.any(columns != np.round(columns)):
-            raise ValueError(f'{path}: voxel indices and labels must be integers')
+            raise CorruptFileError(path, 'voxel indices and labels must be integers')
     return columns.astype(np.int64)
 
 
@@ -132,21 +185,23 @@ def load_nuscenes_occupancy(path: str,
     Returns:
         np.ndarray: (X, Y, Z) uint8.
     """
-    _require_file(path)
+    require_file(path)
     try:
         rows = np.load(path, allow_pickle=False)
-    except ValueError as err:
-        raise ValueError(f'{path}: not a readable .npy array ({err})') from err
+    except (ValueError, EOFError, OSError, SyntaxError) as err:
+        raise CorruptFileError(path, f'not a readable .npy array ({err})') from err
     zyxl = _integer_columns(rows, path)  # (R, 4)
     size_x, size_y, size_z = (int(s) for s in grid_size)
     x, y, z, label = zyxl[:, 2], zyxl[:, 1], zyxl[:, 0], zyxl[:, 3]
     for name, idx, size in (('x', x, size_x), ('y', y, size_y), ('z', z, size_z)):
         if idx.size and (idx.min() < 0 or idx.max() >= size):
-            raise ValueError(f'{path}: {name} index range [{idx.min()}, {idx.max()}] is outside '
-                             f'the grid [0, {size})')
+            raise CorruptFileError(
+                path, f'{name} index range [{idx.min()}, {idx.max()}] is outside the grid '
+                f'[0, {size})')
     if label.size and (label.min() < 0 or label.max() >= num_classes):
-        raise ValueError(f'{path}: label range [{label.min()}, {label.max()}] is outside the '
-                         f'class map [0, {num_classes})')
+        raise CorruptFileError(
+            path, f'label range [{label.min()}, {label.max()}] is outside the class map '
+            f'[0, {num_classes})')
     voxel_ids = (x * size_y + y) * size_z + z  # (R,) flat C-order index over [x, y, z]
     if np.unique(voxel_ids).size != voxel_ids.size:
         voxel_ids, label = majority_vote(voxel_ids, label, num_classes)
@@ -187,12 +242,14 @@ def _lookup_table(mapping: Mapping[int, int], size: int) -> Tuple[np.ndarray, np
 
 
 def _read_exact(path: str, dtype: np.dtype, count: int, what: str) -> np.ndarray:
-    _require_file(path)
-    data = np.fromfile(path, dtype=dtype)
-    if data.size != count:
-        raise ValueError(f'{path}: {what} holds {data.size} values of {np.dtype(dtype).name}, '
-                         f'expected {count} ({"truncated" if data.size < count else "over-long"})')
-    return data
+    """(count,) values of a raw file that must hold exactly ``count`` values of ``dtype``."""
+    require_file(path)
+    expected, size = count * np.dtype(dtype).itemsize, osp.getsize(path)
+    if size != expected:
+        raise CorruptFileError(
+            path, f'{what} has {size} bytes, expected {expected} ({count} values of '
+            f'{np.dtype(dtype).name}; {"truncated" if size < expected else "over-long"})')
+    return np.fromfile(path, dtype=dtype)
 
 
 def load_semantickitti_voxels(label_path: str,
@@ -228,7 +285,7 @@ def load_semantickitti_voxels(label_path: str,
     unknown = labels < 0
     if unknown.any():
         bad = np.unique(raw[unknown])[:10].tolist()
-        raise ValueError(f'{label_path}: raw ids {bad} are not in the learning map')
+        raise CorruptFileError(label_path, f'raw ids {bad} are not in the learning map')
     labels = labels.astype(np.uint8)
     if invalid_path is not None:
         packed = _read_exact(invalid_path, np.uint8, num_voxels // 8, 'invalid file')
@@ -262,53 +319,118 @@ def write_semantickitti_prediction(path: str,
     _atomic_write(path, lambda file: file.write(raw.tobytes()))
 
 
+def _calib_text(path: str) -> str:
+    """The ASCII text of a calibration file."""
+    require_file(path)
+    with open(path, 'rb') as file:
+        data = file.read()
+    try:
+        return data.decode('ascii')
+    except UnicodeDecodeError as err:
+        raise CorruptFileError(
+            path, f'not a text file (byte {data[err.start]:#04x} at offset '
+            f'{err.start})') from None
+
+
+def _calib_line(path: str, line_no: int, line: str) -> Tuple[str, np.ndarray]:
+    """Key and (3, 4) float64 matrix of one ``KEY: 12 numbers`` line."""
+    key, sep, values = line.partition(':')
+    try:
+        numbers = [float(v) for v in values.split()]
+    except ValueError as err:
+        raise CorruptFileError(path, f'line {line_no}: non-numeric value ({err})') from None
+    if not sep or len(numbers) != 12:
+        raise CorruptFileError(path, f'line {line_no}: expected "KEY: 12 numbers", got {line!r}')
+    key = key.strip()
+    try:
+        return key, as_matrix(np.reshape(numbers, (3, 4)), key, [(3, 4)])
+    except ValueError as err:
+        raise CorruptFileError(path, f'line {line_no}: {err}') from None
+
+
 def read_kitti_calib(path: str, keys: Sequence[str] = ('P2', 'Tr')) -> Dict[str, np.ndarray]:
-    """Read a KITTI ``calib.txt``.
+    """Read a KITTI ``calib.txt``, checking every matrix.
+
+    Projections ``P0``..``P3`` must have positive focal lengths and invertible intrinsics,
+    ``Tr`` a proper rotation (:mod:`.calibration_checks`); every value must be finite.
 
     Args:
-        path (str): the file, lines ``KEY: 12 floats``.
+        path (str): the file, ASCII lines ``KEY: 12 floats``.
         keys (Sequence[str]): keys that must be present. Defaults to ('P2', 'Tr').
 
     Returns:
         dict[str, np.ndarray]: every key of the file as a (4, 4) float64 matrix (the 3x4 matrix
         with ``[0, 0, 0, 1]`` appended).
     """
-    _require_file(path)
     calib = {}
-    with open(path) as file:
-        for line_no, line in enumerate(file, 1):
-            if not line.strip():
-                continue
-            key, sep, values = line.partition(':')
-            try:
-                numbers = [float(v) for v in values.split()]
-            except ValueError as err:
-                raise ValueError(f'{path}:{line_no}: non-numeric value ({err})') from err
-            if not sep or len(numbers) != 12:
-                raise ValueError(f'{path}:{line_no}: expected "KEY: 12 numbers", got {line!r}')
-            calib[key.strip()] = np.vstack([np.reshape(numbers, (3, 4)), [0., 0., 0., 1.]])
+    for line_no, line in enumerate(_calib_text(path).splitlines(), 1):
+        if line.strip():
+            key, matrix = _calib_line(path, line_no, line)
+            calib[key] = np.vstack([matrix, [0., 0., 0., 1.]])
     for key in keys:
         if key not in calib:
-            raise ValueError(f'{path}: calibration key {key!r} is missing')
+            raise CorruptFileError(path, f'calibration key {key!r} is missing')
+    try:
+        for key, matrix in calib.items():
+            if key.startswith('P'):
+                check_intrinsics(matrix, key)
+            elif key.startswith('Tr'):
+                check_rigid(matrix, key)
+    except ValueError as err:
+        raise CorruptFileError(path, str(err)) from None
     return calib
 
 
+def _check_points(points: np.ndarray, path: str) -> np.ndarray:
+    """Raise unless every value is finite and every x, y, z within ``MAX_POINT_RANGE``."""
+    finite = np.isfinite(points).all(axis=1)  # (P,)
+    if not finite.all():
+        raise CorruptFileError(
+            path, f'{np.count_nonzero(~finite)} of {len(points)} points hold NaN or inf '
+            f'(first: point {np.flatnonzero(~finite)[0]})')
+    reach = np.abs(points[:, :3]).max()
+    if reach > MAX_POINT_RANGE:
+        raise CorruptFileError(
+            path, f'coordinates reach {reach:.3g} m, beyond the {MAX_POINT_RANGE:g} m any LiDAR '
+            f'sees (wrong dtype or damaged bytes?)')
+    return points
+
+
 def load_points(path: str, num_features: int) -> np.ndarray:
-    """Read a LiDAR ``.bin`` of float32 points.
+    """Read a LiDAR ``.bin`` of float32 points, checking its size and values.
+
+    An empty file is an error: a LiDAR sweep always returns points, so zero bytes means a failed
+    write. Every value must be finite and every x, y, z within ``MAX_POINT_RANGE`` (1 km).
 
     Args:
         path (str): the file.
-        num_features (int): values per point (nuScenes 5, KITTI 4).
+        num_features (int): values per point F (nuScenes 5, KITTI 4).
 
     Returns:
-        np.ndarray: (P, num_features) float32; columns 0..2 are x, y, z in the lidar frame.
+        np.ndarray: (P, F) float32; columns 0..2 are x, y, z in the lidar frame.
     """
-    _require_file(path)
-    data = np.fromfile(path, dtype=np.float32)
-    if data.size % num_features:
-        raise ValueError(f'{path}: {data.size} float32 values is not a multiple of '
-                         f'num_features={num_features}')
-    return data.reshape(-1, num_features)
+    require_file(path)
+    point_bytes, size = 4 * num_features, osp.getsize(path)
+    if size == 0 or size % point_bytes:
+        raise CorruptFileError(
+            path, f'{size} bytes is not a positive multiple of {point_bytes} (points of '
+            f'num_features={num_features} float32 values)')
+    return _check_points(np.fromfile(path, dtype=np.float32).reshape(-1, num_features), path)
+
+
+def _v2_camera(cam, name: str) -> Tuple[np.ndarray, np.ndarray]:
+    """(4, 4) padded ``cam2img`` and (4, 4) ``cam2lidar`` of one v2 info camera."""
+    if not isinstance(cam, dict) or 'cam2img' not in cam or 'lidar2cam' not in cam:
+        raise ValueError(f'camera {name} lacks cam2img or lidar2cam')
+    intrinsics = check_intrinsics(
+        as_matrix(cam['cam2img'], f'camera {name} cam2img', [(3, 3), (3, 4), (4, 4)]),
+        f'camera {name} cam2img')
+    lidar2cam = check_rigid(
+        as_matrix(cam['lidar2cam'], f'camera {name} lidar2cam', [(4, 4)]),
+        f'camera {name} lidar2cam')
+    cam2img = np.eye(4)
+    cam2img[:3, :3] = intrinsics[:3, :3]
+    return cam2img, np.linalg.inv(lidar2cam)
 
 
 def load_v2_info_cameras(path: str, index: int = 0) -> Dict[str, np.ndarray]:
@@ -322,19 +444,20 @@ def load_v2_info_cameras(path: str, index: int = 0) -> Dict[str, np.ndarray]:
         dict: ``cam2img`` (N, 4, 4) padded intrinsics, ``cam2lidar`` (N, 4, 4) =
         inv(``lidar2cam``), ``names`` list of the N camera names, ``sample`` the info dict.
     """
-    _require_file(path)
-    with open(path, 'rb') as f:
-        infos = pickle.load(f)
+    infos = load_pickle(path)
     try:
         sample = infos['data_list'][index]
-        cameras = sample['images']
-    except (KeyError, IndexError, TypeError) as error:
-        raise ValueError(f'{path}: no data_list[{index}]["images"] ({error!r})') from None
-    cam2img = np.tile(np.eye(4), (len(cameras), 1, 1))
-    cam2lidar = []
-    for n, (name, cam) in enumerate(cameras.items()):
-        if 'cam2img' not in cam or 'lidar2cam' not in cam:
-            raise ValueError(f'{path}: camera {name} lacks cam2img or lidar2cam')
-        cam2img[n, :3, :3] = np.asarray(cam['cam2img'])[:3, :3]
-        cam2lidar.append(np.linalg.inv(np.asarray(cam['lidar2cam'], dtype=np.float64)))
-    return dict(cam2img=cam2img, cam2lidar=np.stack(cam2lidar), names=list(cameras), sample=sample)
+        cameras = dict(sample['images'])
+    except (KeyError, IndexError, TypeError, ValueError) as error:
+        raise CorruptFileError(path, f'no data_list[{index}]["images"] ({error!r})') from None
+    try:
+        matrices = [_v2_camera(cam, name) for name, cam in cameras.items()]
+    except ValueError as err:
+        raise CorruptFileError(path, f'data_list[{index}]: {err}') from None
+    if not matrices:
+        raise CorruptFileError(path, f'data_list[{index}]["images"] holds no camera')
+    return dict(
+        cam2img=np.stack([m[0] for m in matrices]),
+        cam2lidar=np.stack([m[1] for m in matrices]),
+        names=list(cameras),
+        sample=sample)

@@ -9,6 +9,7 @@ import numpy as np
 from mmdet3d.registry import DATASETS
 
 from .base_occ_dataset import BaseOccDataset
+from .calibration_checks import as_matrix, check_intrinsics, check_rigid
 from .class_names import NUSCENES_CAMERAS, NUSCENES_OCC_CLASSES
 
 _SAMPLE_KEYS = ('token', 'lidar_path', 'lidar_token', 'scene_token', 'cams')
@@ -47,7 +48,9 @@ class NuScenesOccDataset(BaseOccDataset):
 
     Each data info holds ``token``, ``img_paths`` (N), ``cam_names``, ``cam2img``,
     ``cam2lidar``, ``lidar2img`` (N, 4, 4) float32, ``bda_matrix`` (4, 4) identity,
-    ``lidar_path`` and ``occ_path`` (None when ``with_occ`` is False).
+    ``lidar_path`` and ``occ_path`` (None when ``with_occ`` is False). An info that lacks a key
+    or holds a non-finite, singular or non-rigid camera matrix raises
+    :class:`.io.CorruptFileError` naming the pkl, the sample and the camera.
 
     Args:
         ann_file (str): the info pkl, relative to ``data_root`` unless absolute.
@@ -73,26 +76,39 @@ class NuScenesOccDataset(BaseOccDataset):
         self.with_occ = with_occ
         super().__init__(ann_file=ann_file, data_root=data_root, **kwargs)
 
-    def _require(self, info: Dict, keys: Sequence[str], where: str) -> None:
+    @staticmethod
+    def _require(info: Dict, keys: Sequence[str], where: str) -> None:
+        if not isinstance(info, dict):
+            raise ValueError(f'{where} is a {type(info).__name__}, not a dict')
         missing = [key for key in keys if key not in info]
         if missing:
-            raise ValueError(f'{self.ann_file}: {where} lacks {missing}')
+            raise ValueError(f'{where} lacks {missing}')
+
+    @staticmethod
+    def _camera(cam_info: Dict, where: str) -> Dict[str, np.ndarray]:
+        """Checked :func:`camera_matrices` of one camera info."""
+        intrinsic = check_intrinsics(
+            as_matrix(cam_info['cam_intrinsic'], f'{where} cam_intrinsic', [(3, 3)]),
+            f'{where} cam_intrinsic')
+        rotation = check_rigid(
+            as_matrix(cam_info['sensor2lidar_rotation'], f'{where} sensor2lidar_rotation',
+                      [(3, 3)]), f'{where} sensor2lidar_rotation')
+        translation = as_matrix(cam_info['sensor2lidar_translation'],
+                                f'{where} sensor2lidar_translation', [(3, ), (3, 1)])
+        return camera_matrices(intrinsic, rotation, translation)
 
     def parse_data_info(self, info: Dict) -> Dict:
         token = info.get('token', '?')
-        self._require(info, _SAMPLE_KEYS, f'sample {token}')
+        self._require(info, _SAMPLE_KEYS, f'token {token}')
         matrices = {key: [] for key in ('cam2img', 'cam2lidar', 'lidar2img')}
         img_paths = []
         for cam in self.cameras:
             if cam not in info['cams']:
-                raise ValueError(f'{self.ann_file}: sample {token} has no camera {cam}')
+                raise ValueError(f'token {token} has no camera {cam}')
             cam_info = info['cams'][cam]
-            self._require(cam_info, _CAMERA_KEYS, f'sample {token} camera {cam}')
+            self._require(cam_info, _CAMERA_KEYS, f'token {token} camera {cam}')
             img_paths.append(osp.join(self.data_root, cam_info['data_path']))
-            cam_matrices = camera_matrices(
-                np.asarray(cam_info['cam_intrinsic'], np.float64),
-                np.asarray(cam_info['sensor2lidar_rotation']),
-                np.asarray(cam_info['sensor2lidar_translation']))
+            cam_matrices = self._camera(cam_info, f'token {token} camera {cam}')
             for key, value in cam_matrices.items():
                 matrices[key].append(value)
         occ_path = None

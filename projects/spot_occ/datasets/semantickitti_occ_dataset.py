@@ -14,6 +14,7 @@ import numpy as np
 from mmdet3d.registry import DATASETS
 
 from .base_occ_dataset import BaseOccDataset
+from .calibration_checks import as_matrix, check_intrinsics, check_rigid
 from .class_names import KITTI_OCC_CLASSES, KITTI_SPLITS
 from .io import read_kitti_calib
 
@@ -77,7 +78,9 @@ class SemanticKittiOccDataset(BaseOccDataset):
     as 4x4 (it holds a translation column), ``cam2lidar`` = inv(Tr), ``lidar2img`` = P2 @ Tr.
     Each data info holds ``sequence``, ``frame_id``, ``img_paths`` (1), ``cam2img``,
     ``cam2lidar``, ``lidar2img`` (1, 4, 4) float32, ``bda_matrix`` (4, 4) identity,
-    ``lidar_path``, ``occ_path`` and ``occ_invalid_path`` (None for the test split).
+    ``lidar_path``, ``occ_path`` and ``occ_invalid_path`` (None for the test split). A
+    ``calib.txt`` or info with a missing key or a bad matrix raises :class:`.io.CorruptFileError`
+    naming the file (and for an info pkl the sample).
 
     Args:
         split (str): ``'train'``, ``'val'`` or ``'test'``; picks the sequences (KITTI_SPLITS)
@@ -110,11 +113,11 @@ class SemanticKittiOccDataset(BaseOccDataset):
         if self.ann_file:
             return super().load_data_list()
         infos = scan_semantickitti(self.data_root, self.sequences, self.split != 'test')
-        return [self.parse_data_info(info) for info in infos]
+        return [self._parse_checked(index, info) for index, info in enumerate(infos)]
 
     def parse_data_info(self, info: Dict) -> Dict:
-        cam2img = np.asarray(info['P2'], dtype=np.float64)
-        lidar2cam = np.asarray(info['Tr'], dtype=np.float64)
+        cam2img = check_intrinsics(as_matrix(info['P2'], 'P2', [(4, 4)]), 'P2')
+        lidar2cam = check_rigid(as_matrix(info['Tr'], 'Tr', [(4, 4)]), 'Tr')
         optional = {
             key: None if info[key] is None else osp.join(self.data_root, info[key])
             for key in ('occ_path', 'occ_invalid_path')

@@ -36,10 +36,11 @@ class SkippedSamplesHook(Hook):
             if not dataset.skip_bad_samples:
                 continue
             skipped = read_skip_log(dataset.skip_log_path)
-            if skipped:
-                lines = ''.join(f'\n  {file}: {reason}' for file, reason in skipped.items())
-                runner.logger.warning(f'{mode}: {type(dataset).__name__} skipped {len(skipped)} '
-                                      f'files so far (skip_bad_samples=True):{lines}')
+            if skipped:  # each reason names its file
+                reasons = ''.join(f'\n  {reason}' for reason in skipped.values())
+                runner.logger.warning(f'{mode}: {type(dataset).__name__} has skipped '
+                                      f'{len(skipped)} file(s) so far (skip_bad_samples=True):'
+                                      f'{reasons}')
 
     def after_train_epoch(self, runner) -> None:
         self._report(runner, 'train')

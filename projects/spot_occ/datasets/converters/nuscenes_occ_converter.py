@@ -14,6 +14,7 @@ import numpy as np
 
 from ..base_occ_dataset import load_info_file
 from ..class_names import NUSCENES_CAMERAS
+from ..io import CorruptFileError
 
 _TABLES = ('sample', 'sample_data', 'calibrated_sensor', 'sensor', 'ego_pose', 'scene')
 _CAMERA_KEYS = ('data_path', 'cam_intrinsic', 'sensor2lidar_rotation', 'sensor2lidar_translation')
@@ -47,7 +48,15 @@ def _load_tables(table_dir: str) -> Dict[str, Dict[str, dict]]:
         if not osp.isfile(path):
             raise FileNotFoundError(f'{path}: nuScenes table not found')
         with open(path) as file:
-            tables[name] = {row['token']: row for row in json.load(file)}
+            try:
+                rows = json.load(file)
+            except ValueError as err:  # UnicodeDecodeError included
+                raise CorruptFileError(path, f'not a readable JSON table ({err})') from None
+        try:
+            tables[name] = {row['token']: row for row in rows}
+        except (KeyError, TypeError) as err:
+            raise CorruptFileError(path, f'expected a list of records with a "token" '
+                                   f'({err!r})') from None
     return tables
 
 
@@ -189,13 +198,13 @@ def _validate_openoccupancy_info(info: Dict, pkl_path: str, index: int) -> None:
         if key not in info
     ]
     if missing:
-        raise ValueError(f'{pkl_path}: info {index} lacks {missing}')
+        raise CorruptFileError(pkl_path, f'info {index} lacks {missing}')
     for cam in NUSCENES_CAMERAS:
         if cam not in info['cams']:
-            raise ValueError(f'{pkl_path}: info {index} has no camera {cam}')
+            raise CorruptFileError(pkl_path, f'info {index} has no camera {cam}')
         cam_missing = [key for key in _CAMERA_KEYS if key not in info['cams'][cam]]
         if cam_missing:
-            raise ValueError(f'{pkl_path}: info {index} camera {cam} lacks {cam_missing}')
+            raise CorruptFileError(pkl_path, f'info {index} camera {cam} lacks {cam_missing}')
 
 
 def convert_openoccupancy_infos(pkl_path: str, occ_path: str, out_dir: str) -> str:

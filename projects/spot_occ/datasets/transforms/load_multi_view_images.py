@@ -4,15 +4,19 @@ Glossary: N cameras, (H0, W0) original image size.
 """
 from typing import Dict
 
-import cv2
 import numpy as np
 from mmcv.transforms import BaseTransform
 from mmdet3d.registry import TRANSFORMS
 
+from ..image_io import load_image
+
 
 @TRANSFORMS.register_module()
 class LoadMultiViewImages(BaseTransform):
-    """Read ``results['img_paths']`` as RGB uint8 images.
+    """Read ``results['img_paths']`` as RGB uint8 images with :func:`.image_io.load_image`.
+
+    A missing file raises ``FileNotFoundError``, a truncated or undecodable one
+    :class:`.io.CorruptFileError`, each naming the file.
 
     Adds ``img`` (list of N (H0, W0, 3) uint8 RGB arrays), ``ori_shape`` (list of N
     ``(H0, W0)``) and ``img_aug_matrix`` (N, 4, 4) float32 identity, which the image
@@ -30,12 +34,7 @@ class LoadMultiViewImages(BaseTransform):
         if len(paths) != self.num_cameras:
             raise ValueError(f'LoadMultiViewImages: sample {results.get("sample_idx")} has '
                              f'{len(paths)} images, expected {self.num_cameras}')
-        images = []
-        for path in paths:
-            bgr = cv2.imread(path, cv2.IMREAD_COLOR)
-            if bgr is None:
-                raise FileNotFoundError(f'{path}: image file missing or unreadable')
-            images.append(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
+        images = [load_image(path) for path in paths]
         results['img'] = images
         results['ori_shape'] = [image.shape[:2] for image in images]
         results['img_aug_matrix'] = np.tile(np.eye(4, dtype=np.float32), (len(images), 1, 1))
