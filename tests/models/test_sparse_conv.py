@@ -24,10 +24,15 @@ def _by_voxel(tensor):
     ('SparseConv3d', dict(kernel_size=3, stride=2, padding=1)),
     ('SparseConv3d', dict(kernel_size=(3, 3, 1), stride=(2, 2, 1), padding=(1, 1, 0))),
 ])
-@pytest.mark.parametrize('num_voxels', [30, 300])
+@pytest.mark.parametrize('num_voxels', [30, 300, 360, 'whole grid in C order'])
 def test_dense_path_equals_spconv(kind, kwargs, num_voxels):
+    """Sparse, every cell in random order (360), and the zero-copy whole-grid case."""
     torch.manual_seed(0)
-    voxels = random_voxels((9, 8, 5), num_voxels, 4, batch_size=2)
+    voxels = random_voxels((9, 8, 5), 360 if num_voxels == 'whole grid in C order' else num_voxels,
+                           4, batch_size=2)
+    if num_voxels == 'whole grid in C order':
+        order = sparse_conv._flat_cells(voxels.coords, voxels.spatial_shape).argsort()
+        voxels = type(voxels)(voxels.coords[order], voxels.feats[order], voxels.spatial_shape, 2)
     ours = getattr(sparse_conv, kind)(4, 6, bias=True, **kwargs)
     ours.dense_threshold = 0.0  # always dense
     reference = getattr(spconv, kind)(4, 6, bias=True, **kwargs)

@@ -69,26 +69,23 @@ class _AxisCells:
         return self.low[cell], self.high[cell], self.upper[cell, slot]
 
 
-def _times(rows: torch.Tensor, matrix: torch.Tensor) -> torch.Tensor:
-    """``rows @ matrix`` for (n, Q) x (Q, K) with a few columns K, computed as the transposed
-    product (MKL runs the skinny (n, Q) @ (Q, 17) about 1.8x slower); an (n, K) view."""
-    return torch.mm(matrix.t(), rows.t()).t()
+def _class_scores(matrix: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
+    """(K, n) contiguous ``(rows @ matrix).t()`` for (n, Q) rows and a (Q, K) matrix with few
+    columns: MKL runs the skinny (n, Q) @ (Q, 17) about 1.8x slower, and reductions over K are
+    faster along the rows of a (K, n) tensor than across an (n, K) view."""
+    return torch.mm(matrix.t(), rows.t())
 
 
 def _cell_reduce(grid: torch.Tensor, op) -> torch.Tensor:
-    """``op`` over every cell's corners: (X, Y, Z, Q) -> (X + 1, Y + 1, Z + 1, Q)."""
+    """``op`` over every cell's corners: (X + 2, Y + 2, Z + 2, Q) -> (X + 1, Y + 1, Z + 1, Q).
+
+    ``grid`` is the mask grid padded by one voxel of ``op``'s neutral value on every side
+    (-inf for the maximum, +inf for the minimum), so that a border cell, whose corners are one
+    voxel repeated, reduces over that voxel alone.
+    """
     for axis in range(3):
         size = grid.shape[axis]
-        shape = list(grid.shape)
-        shape[axis] = size + 1
-        out = grid.new_empty(shape)
-        out.narrow(axis, 0, 1).copy_(grid.narrow(axis, 0, 1))
-        out.narrow(axis, size, 1).copy_(grid.narrow(axis, size - 1, 1))
-        if size > 1:
-            op(grid.narrow(axis, 0, size - 1),
-               grid.narrow(axis, 1, size - 1),
-               out=out.narrow(axis, 1, size - 1))
-        grid = out
+        grid = op(grid.narrow(axis, 0, size - 1), grid.narrow(axis, 1, size - 1))
     return grid
 
 
@@ -100,16 +97,18 @@ def cell_labels(probs: torch.Tensor, highest: torch.Tensor, lowest: torch.Tensor
 
     Args:
         probs (torch.Tensor): (Q, K) class probabilities.
-        highest (torch.Tensor): (X, Y, Z, Q) mask logits, -inf at inactive voxels.
-        lowest (torch.Tensor): the same with +inf at inactive voxels.
+        highest (torch.Tensor): (X + 2, Y + 2, Z + 2, Q) mask logits padded by one voxel on
+            every side, -inf at inactive and padding voxels.
+        lowest (torch.Tensor): the same with +inf.
         margin (float): least lower bound of ``score_a - score_b``.
     """
     num_queries, num_classes = probs.shape
-    hi = _cell_reduce(highest, torch.maximum).view(-1, num_queries)
+    hi = _cell_reduce(highest, torch.maximum).view(-1, num_queries)  # (R, Q)
     lo = _cell_reduce(lowest, torch.minimum).view(-1, num_queries)
     empty = hi[:, 0] == float('-inf')
     hi, lo = hi.sigmoid_(), lo.sigmoid_()
-    candidate = _times(hi + lo, probs).argmax(1)  # (R,)
+    # max(0).indices: the first maximum, as argmax, and ~4x faster along dim 0 on CPU
+    candidate = (_class_scores(probs, hi) + _class_scores(probs, lo)).max(0).indices  # (R,)
     labels = torch.full_like(candidate, -1)
     order = candidate.argsort()
     counts = torch.bincount(candidate, minlength=num_classes).tolist()
@@ -119,9 +118,10 @@ def cell_labels(probs: torch.Tensor, highest: torch.Tensor, lowest: torch.Tensor
         gain = probs[:, label:label + 1] - probs  # (Q, K): p_qa - p_qb
         whole = 2 * cells.numel() > candidate.numel()  # no gather for the dominant class
         cell_lo, cell_hi = (lo, hi) if whole else (lo[cells], hi[cells])
-        bound = _times(cell_lo, gain.clamp(min=0)) - _times(cell_hi, (-gain).clamp(min=0))
-        bound[:, label] = float('inf')
-        decided = bound.min(1).values > margin
+        bound = _class_scores(gain.clamp(min=0), cell_lo) - _class_scores(
+            (-gain).clamp(min=0), cell_hi)  # (K, n)
+        bound[label] = float('inf')
+        decided = bound.min(0).values > margin
         if whole:
             decided = decided[cells]
         labels[cells[decided]] = label
@@ -188,12 +188,15 @@ def semantic_from_sparse_masks(cls_logits: torch.Tensor,
     probs = cls_logits.softmax(-1)[:, :-1].to(mask_logits.dtype)  # (Q, K)
     voxels = flat_cell_index(coords.long(), shape)
     rows = mask_logits.t().contiguous()  # (V, Q)
-    grids = []
-    for fill in (0.0, float('-inf'), float('inf')):
-        grid = mask_logits.new_full((shape[0] * shape[1] * shape[2], num_queries), fill)
-        grid.index_copy_(0, voxels, rows)
-        grids.append(grid.view(*shape, num_queries))
-    dense, highest, lowest = grids
+    dense = mask_logits.new_zeros(shape[0] * shape[1] * shape[2], num_queries)
+    dense = dense.index_copy_(0, voxels, rows).view(*shape, num_queries)
+    padded = tuple(s + 2 for s in shape)
+    padded_voxels = flat_cell_index(coords.long() + 1, padded)
+    highest, lowest = [
+        mask_logits.new_full((padded[0] * padded[1] * padded[2], num_queries),
+                             fill).index_copy_(0, padded_voxels, rows).view(*padded, num_queries)
+        for fill in (float('-inf'), float('inf'))
+    ]
     axes = [_AxisCells(size, factor, device) for size in shape]
 
     # activity of every output voxel, separably (z first: the innermost gathers while small;
@@ -232,6 +235,6 @@ def semantic_from_sparse_masks(cls_logits: torch.Tensor,
         target = torch.where(outside, spare, target).view(-1)  # (C f^3,)
         masks = _block_logits(dense, cells, axes, cell_shape).view(-1, num_queries)
         masks.div_(flat_activity[target.clamp(max=spare - 1)].clamp(min=min_activity)[:, None])
-        best = _times(masks.sigmoid_(), probs).argmax(1).to(torch.uint8)
+        best = _class_scores(probs, masks.sigmoid_()).max(0).indices.to(torch.uint8)
         flat_labels[target] = torch.where(flat_keep[target], best, 0)
     return labels

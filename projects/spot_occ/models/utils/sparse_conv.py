@@ -29,17 +29,45 @@ def active_share(x: spconv.SparseConvTensor) -> float:
     return x.indices.shape[0] / max(cells, 1)
 
 
-def _scatter_dense(x: spconv.SparseConvTensor) -> torch.Tensor:
-    """(B, C, X, Y, Z) zero-filled grid of the features (differentiable)."""
-    b, i, j, k = x.indices.long().unbind(1)
-    dense = x.features.new_zeros(x.batch_size, *x.spatial_shape, x.features.shape[1])
-    dense = dense.index_put((b, i, j, k), x.features)  # (B, X, Y, Z, C)
+def _flat_cells(indices: torch.Tensor, spatial_shape) -> torch.Tensor:
+    """(V,) long C-order cell ``((b * X + x) * Y + y) * Z + z`` of (V, 4) [b, x, y, z] indices."""
+    b, i, j, k = indices.long().unbind(1)
+    size_x, size_y, size_z = (int(s) for s in spatial_shape)
+    return ((b * size_x + i) * size_y + j) * size_z + k
+
+
+def _is_whole_grid(cells: torch.Tensor, num_cells: int) -> bool:
+    """Every cell once, in C order (the features are then the dense grid as they are)."""
+    return cells.numel() == num_cells and bool(
+        (cells == torch.arange(num_cells, device=cells.device)).all())
+
+
+def _scatter_dense(x: spconv.SparseConvTensor, cells: torch.Tensor) -> torch.Tensor:
+    """(B, C, X, Y, Z) zero-filled grid of the features, channels-last in memory (a view of a
+    (B, X, Y, Z, C) tensor: what mkldnn's channels-last convolution reads without a copy);
+    differentiable."""
+    shape = (x.batch_size, *(int(s) for s in x.spatial_shape), x.features.shape[1])
+    if _is_whole_grid(cells, math.prod(shape[:4])):
+        dense = x.features.view(shape)
+    else:
+        dense = x.features.new_zeros(math.prod(shape[:4]), shape[4])
+        dense = dense.index_copy(0, cells, x.features).view(shape)
     return dense.permute(0, 4, 1, 2, 3)
+
+
+def _gather_voxels(out: torch.Tensor, cells: torch.Tensor) -> torch.Tensor:
+    """(V', C_out) features of a (B, C_out, X', Y', Z') grid at flat C-order ``cells``."""
+    rows = out.permute(0, 2, 3, 4, 1).reshape(-1, out.shape[1])  # a view when channels-last
+    return rows if _is_whole_grid(cells, rows.shape[0]) else rows.index_select(0, cells)
 
 
 def dense_sparse_conv(conv: spconv.conv.SparseConvolution,
                       x: spconv.SparseConvTensor) -> spconv.SparseConvTensor:
     """Run a spconv 3D convolution (submanifold or regular, not transposed) densely.
+
+    The grid is channels-last (NDHWC) end to end, so that scattering, the convolution and the
+    gather move no data beyond the voxels themselves, and on a whole grid in C order (the
+    finest pyramid levels) none at all.
 
     Args:
         conv (SparseConvolution): its weight (C_out, kx, ky, kz, C_in), bias, stride, padding.
@@ -49,21 +77,23 @@ def dense_sparse_conv(conv: spconv.conv.SparseConvolution,
         SparseConvTensor: (V', C_out) on the voxels spconv would produce (a submanifold conv
         keeps ``x.indices`` in their order; a regular conv's voxels are in C order).
     """
-    weight = conv.weight.permute(0, 4, 1, 2, 3)  # (C_out, C_in, kx, ky, kz)
+    # spconv's (C_out, kx, ky, kz, C_in) seen as (C_out, C_in, kx, ky, kz) is channels-last
+    weight = conv.weight.permute(0, 4, 1, 2, 3)
     kernel = tuple(int(k) for k in conv.kernel_size)
     stride = (1, 1, 1) if conv.subm else tuple(int(s) for s in conv.stride)
     padding = tuple(k // 2 for k in kernel) if conv.subm else tuple(int(p) for p in conv.padding)
-    out = F.conv3d(_scatter_dense(x), weight, conv.bias, stride, padding)  # (B, C_out, X', Y', Z')
+    cells = _flat_cells(x.indices, x.spatial_shape)
+    out = F.conv3d(_scatter_dense(x, cells), weight, conv.bias, stride, padding)
     if conv.subm:
-        indices = x.indices
+        indices, out_cells = x.indices, cells
     else:
-        occupancy = x.features.new_zeros(x.batch_size, 1, *x.spatial_shape)
-        b, i, j, k = x.indices.long().unbind(1)
-        occupancy[b, 0, i, j, k] = 1.0
+        occupancy = x.features.new_zeros(x.batch_size * math.prod(x.spatial_shape))
+        occupancy[cells] = 1.0
+        occupancy = occupancy.view(x.batch_size, 1, *x.spatial_shape)
         reached = F.max_pool3d(occupancy, kernel, stride, padding)[:, 0] > 0  # (B, X', Y', Z')
-        indices = torch.nonzero(reached).to(x.indices.dtype)  # (V', 4) [b, x, y, z]
-    b, i, j, k = indices.long().unbind(1)
-    feats = out.permute(0, 2, 3, 4, 1)[b, i, j, k]  # (V', C_out)
+        indices = torch.nonzero(reached).to(x.indices.dtype)  # (V', 4) [b, x, y, z], C order
+        out_cells = _flat_cells(indices, out.shape[2:])
+    feats = _gather_voxels(out, out_cells)  # (V', C_out)
     result = spconv.SparseConvTensor(feats, indices, list(out.shape[2:]), x.batch_size)
     if conv.subm:  # the same voxels: spconv's cached pairs stay valid for later convs
         result.indice_dict = x.indice_dict
