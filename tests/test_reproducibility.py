@@ -123,8 +123,7 @@ def test_run_killed_after_a_checkpoint_resumes_the_same_run(tiny_root, uninterru
 class NaNAtStepHead(nn.Module):
     """Test-only head: a finite loss, a NaN loss term, or a finite loss with an inf gradient."""
 
-    def __init__(self, in_channels: int, num_classes: int, upsample_factor: int,
-                 mode: str) -> None:
+    def __init__(self, in_channels: int, num_classes: int, upsample_factor: int, mode: str) -> None:
         super().__init__()
         self.weight = nn.Parameter(torch.ones(in_channels))
         self.mode = mode
@@ -179,7 +178,8 @@ def test_skip_mode_drops_the_step_and_counts_it():
 
 
 @pytest.mark.parametrize(
-    'config', ['spot_occ_nusc.py', 'spot_occ_kitti.py', 'spot_occ_demo.py', 'spot_occ_kitti_demo.py'])
+    'config',
+    ['spot_occ_nusc.py', 'spot_occ_kitti.py', 'spot_occ_demo.py', 'spot_occ_kitti_demo.py'])
 def test_every_config_is_seeded_and_saves_atomically_with_rng_states(config):
     from mmengine.config import Config
     cfg = Config.fromfile(osp.join(REPO_ROOT, 'configs', config))

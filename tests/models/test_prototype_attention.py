@@ -6,7 +6,6 @@ import torch
 from einops import rearrange
 
 import projects.spot_occ  # noqa: F401
-from tests.conftest import DEVICES
 from projects.spot_occ.models.layers import SPOTCrossAttention
 from projects.spot_occ.models.layers.prototype_attention import (_csr_matrix, aggregate_prototypes,
                                                                  dense_cosine_attention,
@@ -14,6 +13,7 @@ from projects.spot_occ.models.layers.prototype_attention import (_csr_matrix, ag
                                                                  prototype_attention,
                                                                  score_prototypes,
                                                                  select_prototypes)
+from tests.conftest import DEVICES
 
 H, Q, N, D = 3, 5, 37, 4
 
@@ -21,8 +21,7 @@ H, Q, N, D = 3, 5, 37, 4
 def _qkv(seed=0, device='cpu'):
     gen = torch.Generator().manual_seed(seed)
     return [
-        torch.randn(H, size, D, generator=gen, dtype=torch.float64).to(device)
-        for size in (Q, N, N)
+        torch.randn(H, size, D, generator=gen, dtype=torch.float64).to(device) for size in (Q, N, N)
     ]
 
 

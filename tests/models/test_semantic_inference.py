@@ -42,8 +42,13 @@ def random_case(shape, num_queries, num_classes, fraction, scale, seed):
 def test_labels_equal_the_voxel_by_voxel_definition(factor, fraction, device):
     shape = (5, 4, 3)
     cls_logits, mask_logits, coords = random_case(shape, 7, 5, fraction, 3.0, seed=factor)
-    labels = semantic_from_sparse_masks(cls_logits.to(device), mask_logits.to(device),
-                                        coords.to(device), shape, factor, chunk_size=40).cpu()
+    labels = semantic_from_sparse_masks(
+        cls_logits.to(device),
+        mask_logits.to(device),
+        coords.to(device),
+        shape,
+        factor,
+        chunk_size=40).cpu()
     expected, margin, activity = reference(cls_logits, mask_logits, coords, shape, factor)
     assert labels.shape == expected.shape and labels.dtype == torch.uint8
     near_tie = (margin < 1e-4) | ((activity - 0.5).abs() < 1e-6)
@@ -87,8 +92,8 @@ def test_cell_without_active_corner_is_empty_and_no_voxels_give_zeros():
     dense = torch.zeros(2, 2, 2, 2)
     inactive = torch.full_like(dense, float('-inf'))
     assert cell_labels(probs, inactive, -inactive).eq(0).all()
-    labels = semantic_from_sparse_masks(torch.zeros(2, 4), torch.zeros(2, 0),
-                                        torch.zeros(0, 3, dtype=torch.long), (2, 3, 2), 2)
+    labels = semantic_from_sparse_masks(
+        torch.zeros(2, 4), torch.zeros(2, 0), torch.zeros(0, 3, dtype=torch.long), (2, 3, 2), 2)
     assert labels.shape == (4, 6, 4) and not labels.any()
 
 

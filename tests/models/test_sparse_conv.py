@@ -28,8 +28,10 @@ def _by_voxel(tensor):
 def test_dense_path_equals_spconv(kind, kwargs, num_voxels):
     """Sparse, every cell in random order (360), and the zero-copy whole-grid case."""
     torch.manual_seed(0)
-    voxels = random_voxels((9, 8, 5), 360 if num_voxels == 'whole grid in C order' else num_voxels,
-                           4, batch_size=2)
+    voxels = random_voxels((9, 8, 5),
+                           360 if num_voxels == 'whole grid in C order' else num_voxels,
+                           4,
+                           batch_size=2)
     if num_voxels == 'whole grid in C order':
         order = sparse_conv._flat_cells(voxels.coords, voxels.spatial_shape).argsort()
         voxels = type(voxels)(voxels.coords[order], voxels.feats[order], voxels.spatial_shape, 2)

@@ -29,7 +29,8 @@ KEY = 'rng_states'
 
 def capture_rng_states() -> dict:
     """The python, numpy, torch CPU and torch CUDA (all devices) generator states."""
-    states = dict(python=random.getstate(), numpy=np.random.get_state(), torch=torch.get_rng_state())
+    states = dict(
+        python=random.getstate(), numpy=np.random.get_state(), torch=torch.get_rng_state())
     if torch.cuda.is_available() and torch.cuda.is_initialized():
         states['cuda'] = torch.cuda.get_rng_state_all()
     return states

@@ -300,8 +300,9 @@ def prototype_attention(query: torch.Tensor,
     """
     dtype = _compute_dtype(query, key, value)
     with torch.autocast(query.device.type, enabled=False):
-        return _prototype_attention(query.to(dtype), key.to(dtype), value.to(dtype), ratio, min_k,
-                                    temperature, key_mask, chunk_size, unit_keys)
+        return _prototype_attention(
+            query.to(dtype), key.to(dtype), value.to(dtype), ratio, min_k, temperature, key_mask,
+            chunk_size, unit_keys)
 
 
 def _prototype_attention(query, key, value, ratio, min_k, temperature, key_mask, chunk_size,

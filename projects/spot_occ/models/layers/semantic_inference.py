@@ -53,8 +53,8 @@ class _AxisCells:
         self.cell = cell + 1
         first = torch.searchsorted(self.cell, torch.arange(size + 1, device=device))
         slots = first[:, None] + torch.arange(factor, device=device)  # (S + 1, f)
-        valid = (slots < size * factor) & (self.cell[slots.clamp(max=size * factor - 1)] ==
-                                           torch.arange(size + 1, device=device)[:, None])
+        owner = self.cell[slots.clamp(max=size * factor - 1)]  # the cell of each slot's index
+        valid = (slots < size * factor) & (owner == torch.arange(size + 1, device=device)[:, None])
         self.output = torch.where(valid, slots, -1)
         upper = (src - cell)[slots.clamp(max=size * factor - 1)]
         self.upper = torch.where(valid, upper, 0.0)
@@ -89,7 +89,9 @@ def _cell_reduce(grid: torch.Tensor, op) -> torch.Tensor:
     return grid
 
 
-def cell_labels(probs: torch.Tensor, highest: torch.Tensor, lowest: torch.Tensor,
+def cell_labels(probs: torch.Tensor,
+                highest: torch.Tensor,
+                lowest: torch.Tensor,
                 margin: float = CELL_MARGIN) -> torch.Tensor:
     """(R,) long: the label of all voxels of a cell, -1 where the bound does not decide.
 
@@ -138,8 +140,8 @@ def _block_logits(dense: torch.Tensor, cells: torch.Tensor, axes: List[_AxisCell
     _, size_y, size_z = dense.shape[:3]
     corners = [[axis.low[i], axis.high[i]] for axis, i in zip(axes, index)]
     block = torch.stack([
-        rows.index_select(0, (corners[0][cx] * size_y + corners[1][cy]) * size_z +
-                          corners[2][cz]) for cx in (0, 1) for cy in (0, 1) for cz in (0, 1)
+        rows.index_select(0, (corners[0][cx] * size_y + corners[1][cy]) * size_z + corners[2][cz])
+        for cx in (0, 1) for cy in (0, 1) for cz in (0, 1)
     ], 1).view(-1, 2, 2, 2, rows.shape[1])  # (C, x, y, z, Q)
     for dim, (axis, i) in enumerate(zip(axes, index)):
         upper = axis.upper[i]  # (C, f)
@@ -179,9 +181,8 @@ def semantic_from_sparse_masks(cls_logits: torch.Tensor,
     device = mask_logits.device
     num_queries = mask_logits.shape[0]
     # one spare slot at the end takes the writes of block slots outside the grid
-    flat_labels = torch.zeros(out_shape[0] * out_shape[1] * out_shape[2] + 1,
-                              dtype=torch.uint8,
-                              device=device)
+    flat_labels = torch.zeros(
+        out_shape[0] * out_shape[1] * out_shape[2] + 1, dtype=torch.uint8, device=device)
     labels = flat_labels[:-1].view(out_shape)
     if mask_logits.shape[1] == 0:
         return labels
@@ -225,8 +226,8 @@ def semantic_from_sparse_masks(cls_logits: torch.Tensor,
     flat_keep = torch.cat((keep.view(-1), keep.new_zeros(1)))
     spare = flat_labels.numel() - 1
     for cells in undecided.split(max(1, chunk_size // factor**3)):
-        index = (cells // (cell_shape[1] * cell_shape[2]),
-                 cells // cell_shape[2] % cell_shape[1], cells % cell_shape[2])
+        index = (cells // (cell_shape[1] * cell_shape[2]), cells // cell_shape[2] % cell_shape[1],
+                 cells % cell_shape[2])
         out = [axis.output[i] for axis, i in zip(axes, index)]  # (C, f) each, -1 for none
         target = (out[0][:, :, None, None] * out_shape[1] + out[1][:, None, :, None]) * \
             out_shape[2] + out[2][:, None, None, :]
