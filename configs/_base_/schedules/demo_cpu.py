@@ -19,5 +19,5 @@ train_cfg = dict(
 default_hooks = dict(
     logger=dict(interval=10), checkpoint=dict(by_epoch=False, interval=max_iters, max_keep_ckpts=1))
 log_processor = dict(by_epoch=False)
-randomness = dict(seed=0)  # as default_runtime.py: two runs at the default thread count are identical
+randomness = dict(seed=0)  # as default_runtime.py: two runs at the default threads are identical
 env_cfg = dict(dist_cfg=dict(backend='gloo'))
