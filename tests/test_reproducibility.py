@@ -44,10 +44,14 @@ def train_command(root, work_dir, *extra):
     options = tiny_options(root)[1:] + [  # [0] is "--cfg-options"
         f'train_dataloader.dataset.data_root={root}/',
         f'train_dataloader.dataset.occ_root={osp.join(root, "nuScenes-Occupancy")}',
-        'train_dataloader.dataset.cameras=[CAM_FRONT]', f'train_cfg.max_iters={ITERS}',
+        'train_dataloader.dataset.cameras=[CAM_FRONT]',
+        f'train_cfg.max_iters={ITERS}',
         'default_hooks.logger.interval=1',
-        'default_hooks.checkpoint.interval=2', 'default_hooks.checkpoint.max_keep_ckpts=1',
-        'val_dataloader=None', 'val_cfg=None', 'val_evaluator=None'  # losses only
+        'default_hooks.checkpoint.interval=2',
+        'default_hooks.checkpoint.max_keep_ckpts=1',
+        'val_dataloader=None',
+        'val_cfg=None',
+        'val_evaluator=None'  # losses only
     ]
     return [
         sys.executable,
