@@ -11,13 +11,21 @@ class DivergenceError(RuntimeError):
 
 
 def non_finite_terms(log_vars: Mapping[str, object]) -> Dict[str, float]:
-    """The entries of a loss dict (tensors or floats) that are not finite, as floats."""
-    bad = {}
-    for name, value in log_vars.items():
-        number = float(value.detach().float().mean()) if torch.is_tensor(value) else float(value)
-        if not math.isfinite(number):
-            bad[name] = number
-    return bad
+    """The entries of a loss dict (tensors or floats) that are not finite, as floats.
+
+    One host synchronisation for the whole dict in the usual all-finite case, not one per term.
+    """
+    device = next((v.device for v in log_vars.values() if torch.is_tensor(v)), 'cpu')
+    values = [
+        value.detach().float().mean() if torch.is_tensor(value) else torch.tensor(
+            float(value), device=device) for value in log_vars.values()
+    ]
+    if not values or bool(torch.isfinite(torch.stack(values)).all()):
+        return {}
+    return {
+        name: float(value)
+        for name, value in zip(log_vars, values) if not math.isfinite(float(value))
+    }
 
 
 def divergence_message(bad: Mapping[str, float]) -> str:
