@@ -23,28 +23,14 @@ import projects.spot_occ  # noqa: F401
 from projects.spot_occ.engine import DivergenceError
 from tests.conftest import REPO_ROOT
 from tests.models.test_detector import make_batch, tiny_model_cfg
-from tests.tools.test_overfit import tiny_options
-from tools import make_demo_data
+from tests.tools.test_overfit import tiny_train_options
 
 DEMO_CONFIG = osp.join(REPO_ROOT, 'configs', 'spot_occ_demo.py')
 ITERS = 6
 
 
-@pytest.fixture(scope='module')
-def tiny_root(tmp_path_factory):
-    out = str(tmp_path_factory.mktemp('repro'))
-    make_demo_data.main([
-        '--out', out, '--num-train', '2', '--num-val', '1', '--grid', '64', '64', '8', '--img-size',
-        '32', '96', '--azimuth', '128', '--format', 'nuscenes', '--nuscenes-range-scale', '0.5'
-    ])
-    return osp.join(out, 'nuscenes')
-
-
 def train_command(root, work_dir, *extra):
-    options = tiny_options(root)[1:] + [  # [0] is "--cfg-options"
-        f'train_dataloader.dataset.data_root={root}/',
-        f'train_dataloader.dataset.occ_root={osp.join(root, "nuScenes-Occupancy")}',
-        'train_dataloader.dataset.cameras=[CAM_FRONT]',
+    options = tiny_train_options(root)[1:] + [  # [0] is "--cfg-options"
         f'train_cfg.max_iters={ITERS}',
         'default_hooks.logger.interval=1',
         'default_hooks.checkpoint.interval=2',
@@ -60,9 +46,14 @@ def train_command(root, work_dir, *extra):
     ]
 
 
+def default_threads_env():
+    """This environment without OMP_NUM_THREADS: training at the machine's default threads."""
+    return {k: v for k, v in os.environ.items() if k != 'OMP_NUM_THREADS'}
+
+
 def run(cmd):
-    env = {k: v for k, v in os.environ.items() if k != 'OMP_NUM_THREADS'}
-    proc = subprocess.run(cmd, cwd=REPO_ROOT, env=env, capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(
+        cmd, cwd=REPO_ROOT, env=default_threads_env(), capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-5000:]
 
 
@@ -81,28 +72,28 @@ def logged_losses(work_dir):
 
 
 @pytest.fixture(scope='module')
-def uninterrupted(tiny_root, tmp_path_factory):
+def uninterrupted(tiny_demo_root, tmp_path_factory):
     work_dir = str(tmp_path_factory.mktemp('run_a'))
-    run(train_command(tiny_root, work_dir))
+    run(train_command(tiny_demo_root, work_dir))
     return logged_losses(work_dir)
 
 
 @pytest.mark.slow
-def test_same_seed_gives_bit_identical_losses(tiny_root, uninterrupted, tmp_path):
-    run(train_command(tiny_root, str(tmp_path)))
+def test_same_seed_gives_bit_identical_losses(tiny_demo_root, uninterrupted, tmp_path):
+    run(train_command(tiny_demo_root, str(tmp_path)))
     again = logged_losses(str(tmp_path))
     assert sorted(uninterrupted) == list(range(1, ITERS + 1))
     assert again == uninterrupted  # every term of every iteration, exactly
 
 
 @pytest.mark.slow
-def test_run_killed_after_a_checkpoint_resumes_the_same_run(tiny_root, uninterrupted, tmp_path):
+def test_run_killed_after_a_checkpoint_resumes_the_same_run(tiny_demo_root, uninterrupted,
+                                                            tmp_path):
     work_dir = str(tmp_path)
-    env = {k: v for k, v in os.environ.items() if k != 'OMP_NUM_THREADS'}
     proc = subprocess.Popen(
-        train_command(tiny_root, work_dir),
+        train_command(tiny_demo_root, work_dir),
         cwd=REPO_ROOT,
-        env=env,
+        env=default_threads_env(),
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL)
     pointer = osp.join(work_dir, 'last_checkpoint')
@@ -117,7 +108,7 @@ def test_run_killed_after_a_checkpoint_resumes_the_same_run(tiny_root, uninterru
     killed_at = torch.load(checkpoint, map_location='cpu', weights_only=False)['meta']['iter']
     assert killed_at < ITERS, 'the run finished before it could be killed'
 
-    run(train_command(tiny_root, work_dir, '--resume'))
+    run(train_command(tiny_demo_root, work_dir, '--resume'))
     resumed = logged_losses(work_dir)
     after = {it: losses for it, losses in resumed.items() if it > killed_at}
     assert sorted(after) == list(range(killed_at + 1, ITERS + 1))

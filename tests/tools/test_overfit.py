@@ -80,6 +80,15 @@ def tiny_options(root: str) -> list:
     return ['--cfg-options'] + [f'{key}={option_value(value)}' for key, value in options.items()]
 
 
+def tiny_train_options(root: str) -> list:
+    """:func:`tiny_options` plus the train loader on ``root``, one camera."""
+    return tiny_options(root) + [
+        f'train_dataloader.dataset.data_root={root}/',
+        f'train_dataloader.dataset.occ_root={osp.join(root, "nuScenes-Occupancy")}',
+        'train_dataloader.dataset.cameras=[CAM_FRONT]'
+    ]
+
+
 @pytest.fixture(scope='module')
 def demo_root(tmp_path_factory):
     out = str(tmp_path_factory.mktemp('demo'))
