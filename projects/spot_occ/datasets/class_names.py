@@ -101,3 +101,23 @@ KITTI_SPLITS: Dict[str, Tuple[str, ...]] = {
     'val': ('08', ),
     'test': tuple(f'{seq:02d}' for seq in range(11, 22)),
 }
+
+# Occ3D-nuScenes labels as stored in ``labels.npz`` (the nuScenes-lidarseg order): 0 others,
+# 1..16 the nuScenes-Occupancy classes in the same order, 17 free.
+OCC3D_CLASSES: Tuple[str, ...] = ('others', ) + NUSCENES_OCC_CLASSES[1:] + ('free', )
+OCC3D_FREE = 17
+
+
+def occ3d_to_train_ids(labels):
+    """Occ3D ids -> this package's convention (0 = empty): free 17 -> 0, class c -> c + 1.
+
+    Works on numpy arrays and torch tensors of any integer dtype wide enough for 0..17; the
+    result has the same type and dtype. Values outside 0..17 are not checked here (the
+    reader checks them).
+    """
+    return (labels + 1) % (OCC3D_FREE + 1)
+
+
+def train_ids_to_occ3d(labels):
+    """The inverse of :func:`occ3d_to_train_ids`: 0 -> free 17, c -> c - 1."""
+    return (labels + OCC3D_FREE) % (OCC3D_FREE + 1)
