@@ -103,21 +103,31 @@ KITTI_SPLITS: Dict[str, Tuple[str, ...]] = {
 }
 
 # Occ3D-nuScenes labels as stored in ``labels.npz`` (the nuScenes-lidarseg order): 0 others,
-# 1..16 the nuScenes-Occupancy classes in the same order, 17 free.
+# 1..16 the nuScenes-Occupancy classes with the same ids, 17 free.
 OCC3D_CLASSES: Tuple[str, ...] = ('others', ) + NUSCENES_OCC_CLASSES[1:] + ('free', )
+OCC3D_OTHERS = 0
 OCC3D_FREE = 17
+# The package's names for its Occ3D train ids: 0 empty (Occ3D free), 1..16 as in Occ3D and
+# nuScenes-Occupancy, 17 others.
+OCC3D_TRAIN_CLASSES: Tuple[str, ...] = NUSCENES_OCC_CLASSES + ('others', )
 
 
 def occ3d_to_train_ids(labels):
-    """Occ3D ids -> this package's convention (0 = empty): free 17 -> 0, class c -> c + 1.
+    """Occ3D ids -> this package's convention (0 = empty) by swapping 0 and 17.
 
-    Works on numpy arrays and torch tensors of any integer dtype wide enough for 0..17; the
-    result has the same type and dtype. Values outside 0..17 are not checked here (the
-    reader checks them).
+    Free (17) becomes 0, "others" (0) becomes 17, classes 1..16 keep their ids, so they are
+    the nuScenes-Occupancy train ids. The swap is its own inverse (see
+    :func:`train_ids_to_occ3d`). Works on numpy arrays and torch tensors; the result has the
+    input's type and dtype. Values outside 0..17 pass through unchanged (the reader checks
+    the range).
     """
-    return (labels + 1) % (OCC3D_FREE + 1)
+    is_free = labels == OCC3D_FREE
+    out = labels.copy() if hasattr(labels, 'copy') else labels.clone()
+    out[labels == OCC3D_OTHERS] = OCC3D_FREE
+    out[is_free] = OCC3D_OTHERS
+    return out
 
 
 def train_ids_to_occ3d(labels):
-    """The inverse of :func:`occ3d_to_train_ids`: 0 -> free 17, c -> c - 1."""
-    return (labels + OCC3D_FREE) % (OCC3D_FREE + 1)
+    """The inverse of :func:`occ3d_to_train_ids` (the same swap): 0 -> 17 free, 17 -> 0."""
+    return occ3d_to_train_ids(labels)
