@@ -4,8 +4,7 @@ import torch
 import projects.spot_occ  # noqa: F401
 from projects.spot_occ.models.layers import MaskedCrossAttention
 from projects.spot_occ.models.layers.level_memory import LevelMemory
-from projects.spot_occ.models.layers.mask_pooling import (class_presence_per_cell,
-                                                          layerwise_mean_iou, level_cell_index,
+from projects.spot_occ.models.layers.mask_pooling import (class_presence_per_cell, level_cell_index,
                                                           pool_masks_to_level, pooling_factor)
 from projects.spot_occ.models.layers.masked_cross_attention import densify_memory
 from projects.spot_occ.models.utils.sparse_voxels import SparseVoxels
@@ -72,10 +71,3 @@ def test_class_presence_ignores_255():
     presence = class_presence_per_cell(gt, torch.tensor([0, 3]), (2, 2, 1))
     assert presence[1].tolist() == [True, False, False, False]
     assert presence[0].tolist() == [True, True, True, True]
-
-
-def test_layerwise_mean_iou_by_hand():
-    masks = torch.tensor([[[1, 1, 0, 0], [0, 0, 0, 0]], [[1, 0, 0, 0], [0, 0, 0, 0]],
-                          [[0, 1, 0, 0], [1, 0, 0, 0]]],
-                         dtype=torch.bool)
-    torch.testing.assert_close(layerwise_mean_iou(masks), torch.tensor([0.75, 0.0]))

@@ -127,9 +127,13 @@ def _occupancy_counts(confusion: np.ndarray) -> Tuple[int, int, int]:
 def lm_iou_stats(layer_masks: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
     """Per layer pair, the summed IoU of a query's masks at layers l-1 and l, and the count.
 
-    Queries whose masks are empty at both layers (zero union) have no IoU and are not
-    counted; summing these statistics over samples and dividing gives LM-IoU over a split
-    (the mean over every sample's queries).
+    This is the package's one LM-IoU (paper sec. 3.4, eq. 7), used by ``OccupancyMetric``,
+    the tests and the tools. Eq. 7 averages over all N_q queries but leaves 0/0 undefined:
+    queries whose masks are empty at both layers (zero union) are left out of the mean here.
+    Counting them as IoU 1 would score a query that predicts nothing as perfectly stable, so
+    a decoder with many idle "no object" queries would look consistent for that reason
+    alone. Summing these statistics over samples and dividing gives LM-IoU over a split (the
+    mean over every sample's non-idle queries).
 
     Args:
         layer_masks (np.ndarray): (L, Q, V) bool, the binary mask of each query at each

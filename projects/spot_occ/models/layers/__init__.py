@@ -1,11 +1,7 @@
 """Decoder building blocks of the SPOT head."""
-from .mask_pooling import layerwise_mean_iou
 from .masked_cross_attention import MaskedCrossAttention
 from .prototype_attention import prototype_attention
 from .spot_cross_attention import SPOTCrossAttention
 from .spot_decoder_layer import SPOTDecoderLayer
 
-__all__ = [
-    'MaskedCrossAttention', 'SPOTCrossAttention', 'SPOTDecoderLayer', 'layerwise_mean_iou',
-    'prototype_attention'
-]
+__all__ = ['MaskedCrossAttention', 'SPOTCrossAttention', 'SPOTDecoderLayer', 'prototype_attention']

@@ -70,21 +70,3 @@ def class_presence_per_cell(gt_occ: torch.Tensor, labels: torch.Tensor,
     present = torch.zeros(num_cells * 256, dtype=torch.bool, device=gt_occ.device)
     present[key] = True
     return present.view(num_cells, 256)[:, labels].t()
-
-
-def layerwise_mean_iou(layer_masks: torch.Tensor) -> torch.Tensor:
-    """LM-IoU (paper eq. 7) between the masks each query predicts at consecutive layers.
-
-    A query whose masks are empty at both layers counts as IoU 1 (identical masks).
-
-    Args:
-        layer_masks (torch.Tensor): (L, Q, V) bool.
-
-    Returns:
-        torch.Tensor: (L - 1,) float, entry ``l - 1`` compares layers ``l - 1`` and ``l``.
-    """
-    prev, curr = layer_masks[:-1], layer_masks[1:]
-    inter = (prev & curr).sum(-1).float()  # (L - 1, Q)
-    union = (prev | curr).sum(-1).float()
-    iou = torch.where(union > 0, inter / union.clamp_min(1), torch.ones_like(union))
-    return iou.mean(-1)
