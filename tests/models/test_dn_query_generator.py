@@ -62,6 +62,8 @@ def test_guidance_masks_and_modes():
     assert guide[1, 1].all() and guide[1, 2].tolist() == [False, False, True]
     assert gen.guides_layer(0) and not gen.guides_layer(1)
     assert _generator().guides_layer(5)
+    unguided = _generator(guidance='none')  # the "w/o GT mask guidance" ablation
+    assert not any(unguided.guides_layer(layer) for layer in range(9))
     with pytest.raises(ValueError, match='guidance'):
         _generator(guidance='some')
 

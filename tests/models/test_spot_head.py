@@ -109,6 +109,25 @@ def test_dn_queries_select_only_inside_their_gt_mask(cross_attn_type):
     assert torch.equal(key_mask[num_gt:2 * num_gt], presence)  # second DN group
 
 
+@pytest.mark.parametrize('cross_attn_type', ['spot', 'masked'])
+def test_dn_without_gt_mask_guidance_selects_by_predicted_masks(cross_attn_type):
+    torch.manual_seed(0)
+    dn_cfg = dict(type='DNQueryGenerator', num_groups=2, guidance='none')
+    head = _head(cross_attn_type, dn_cfg=dn_cfg).train()
+    levels, mask_features, samples = _inputs(batch=1)
+    seen = []
+    head.layers[1].register_forward_pre_hook(lambda mod, args: seen.append(args[3]))
+    losses = head.loss(levels, mask_features, samples)
+    assert 'dn_loss_mask' in losses and torch.isfinite(sum(losses.values()))
+    labels = torch.unique(samples[0].gt_occ[samples[0].gt_occ != 255]).long()
+    presence = class_presence_per_cell(samples[0].gt_occ, labels, LEVEL_SHAPES[1])  # (M, G)
+    key_mask = seen[0][0]
+    if cross_attn_type == 'spot':
+        x, y, z = levels[1].coords[:, 1:].long().unbind(1)
+        presence = presence[:, (x * LEVEL_SHAPES[1][1] + y) * LEVEL_SHAPES[1][2] + z]
+    assert not torch.equal(key_mask[:labels.numel()], presence)
+
+
 def test_predict_shapes_and_layer_masks():
     head = _head(
         'spot',

@@ -32,3 +32,14 @@ def test_unknown_scope_of_a_mode_stops_the_tool():
     train = bench.parse_args(['--dataset', 'tiny', '--mode', 'train', '--dn'])
     assert list(bench.select_scopes(train, *bench.build_case(train, 'tiny',
                                                              'spot'))) == ['train_step']
+
+
+def test_topk_ratio_reaches_the_spot_variants_only():
+    args = bench.parse_args(['--dataset', 'tiny', '--topk-ratio', '0.02'])
+    spot_head = bench.build_case(args, 'tiny', 'spot')[0]
+    masked_head = bench.build_case(args, 'tiny', 'masked')[0]
+    default_head = bench.build_case(bench.parse_args(['--dataset', 'tiny']), 'tiny', 'spot')[0]
+    ratios = {m.topk_ratio for m in spot_head.modules() if hasattr(m, 'topk_ratio')}
+    assert ratios == {0.02}
+    assert {m.topk_ratio for m in default_head.modules() if hasattr(m, 'topk_ratio')} == {0.08}
+    assert not any(hasattr(m, 'topk_ratio') for m in masked_head.modules())

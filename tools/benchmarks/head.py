@@ -3,7 +3,7 @@
     python tools/benchmark.py head [--dataset nus kitti tiny] [--mode inference|train]
         [--variants spot spot_maxpool spot_unguided masked masked_meanpool dense]
         [--active-fraction 0.5] [--repeats 5] [--warmup 1] [--device cpu|cuda]
-        [--scopes decoder predict] [--threads N] [--dn] [--json PATH]
+        [--scopes decoder predict] [--threads N] [--dn] [--topk-ratio RHO] [--json PATH]
 
 Every variant gets identical random sparse features (same seed): Q=100, C=192, 6 heads,
 9 layers, levels 16x16x2 / 32x32x3 (KITTI x4) / 64x64x5 (x8) and mask features 128x128x10
@@ -94,6 +94,8 @@ def parse_args(argv=None) -> argparse.Namespace:
         help='subset of the mode\'s scopes (default: all of them)')
     parser.add_argument('--threads', type=int, help='torch intra-op threads (default: torch)')
     parser.add_argument('--dn', action='store_true', help='train mode: enable DN queries')
+    parser.add_argument(
+        '--topk-ratio', type=float, help='rho of the spot variants (default: the head\'s 0.08)')
     parser.add_argument('--json', help='write the results here')
     parser.add_argument(
         '--worker', nargs=2, metavar=('DATASET', 'VARIANTS'), help=argparse.SUPPRESS)
@@ -119,6 +121,9 @@ def build_case(args, dataset: str, variant: str):
 
     import projects.spot_occ  # noqa: F401
     scale = SCALES[dataset]
+    variant_cfg = dict(VARIANTS[variant])
+    if args.topk_ratio is not None and variant_cfg['cross_attn_type'] == 'spot':
+        variant_cfg['topk_ratio'] = args.topk_ratio
     torch.manual_seed(0)
     head = MODELS.build(
         dict(
@@ -126,7 +131,7 @@ def build_case(args, dataset: str, variant: str):
             num_classes=scale['num_classes'],
             embed_dims=EMBED_DIMS,
             upsample_factor=scale['factor'],
-            **VARIANTS[variant],
+            **variant_cfg,
             dn_cfg=dict(type='DNQueryGenerator') if args.dn else None)).to(args.device)
     gen = torch.Generator().manual_seed(1)
     levels = [random_voxels(s, args.active_fraction, gen, args.device) for s in scale['levels']]
@@ -319,7 +324,8 @@ def main(argv=None) -> dict:
     if args.device == 'cuda' and not torch.cuda.is_available():
         raise SystemExit('tools/benchmarks/head.py: --device cuda but CUDA is not available')
     print(f'mode={args.mode} device={args.device} active_fraction={args.active_fraction} '
-          f'repeats={args.repeats} warmup={args.warmup} dn={args.dn} threads={args.threads}')
+          f'repeats={args.repeats} warmup={args.warmup} dn={args.dn} threads={args.threads} '
+          f'topk_ratio={args.topk_ratio}')
     flat = {}
     for dataset in args.dataset:
         results = run_dataset(args, argv, dataset)

@@ -13,8 +13,10 @@ random class with probability ``label_noise_prob`` (semantic noise), plus Gaussi
 noise of std ``feature_noise_std``. Its targets are the CLEAN label and GT mask (fixed
 one-to-one, no matching). In cross-attention it may only select voxels inside its GT mask
 max-pooled to the level (``guidance='all'`` every layer, paper; ``'first'`` layer 0 only,
-released code). DN queries have a zero position embedding. Self-attention: matching queries
-cannot see DN queries, DN groups cannot see each other, nobody sees padded DN queries.
+released code; ``'none'`` never, the paper's "w/o GT mask guidance" ablation, Table
+ablation_dn: DN queries are then guided like matching queries, by their own previous masks).
+DN queries have a zero position embedding. Self-attention: matching queries cannot see DN
+queries, DN groups cannot see each other, nobody sees padded DN queries.
 """
 from dataclasses import dataclass
 from typing import List, Optional, Tuple
@@ -24,7 +26,7 @@ from mmdet3d.registry import MODELS
 from mmengine.model import BaseModule
 from torch import nn
 
-GUIDANCE_MODES = ('all', 'first')
+GUIDANCE_MODES = ('all', 'first', 'none')
 
 
 @dataclass
@@ -71,7 +73,8 @@ class DNQueryGenerator(BaseModule):
         num_groups (int): S (released code 1, DN-DETR / MP-Former 5). Defaults to 1.
         label_noise_prob (float): semantic-noise flip probability. Defaults to 0.2.
         feature_noise_std (float): std of the Gaussian feature noise. Defaults to 0.1.
-        guidance (str): ``'all'`` or ``'first'`` layers are GT-mask guided. Defaults to 'all'.
+        guidance (str): which layers are GT-mask guided: ``'all'``, ``'first'`` or ``'none'``.
+            Defaults to 'all'.
         init_cfg (dict, optional): Defaults to None.
     """
 
@@ -100,7 +103,7 @@ class DNQueryGenerator(BaseModule):
 
     def guides_layer(self, layer_index: int) -> bool:
         """Whether DN queries are GT-mask guided in decoder layer ``layer_index``."""
-        return self.guidance == 'all' or layer_index == 0
+        return self.guidance == 'all' or (self.guidance == 'first' and layer_index == 0)
 
     def _meta(self, gt_labels: List[torch.Tensor], device: torch.device) -> DNMeta:
         max_gt = max(int(labels.numel()) for labels in gt_labels)
