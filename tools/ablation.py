@@ -3,18 +3,18 @@
     python tools/ablation.py SPEC [--only PATTERN ...] [--dry-run] [--report] [--readme FILE]
 
 SPEC is a python file (``configs/ablations/synthetic.py``) with ``out`` (the results JSON),
-``work_root``, ``data`` (the world ``tools/make_demo_data.py`` makes when it is missing),
-``datasets`` (name -> base ``config``, ``max_iters``, ``benchmark`` scale of
-``tools/benchmark.py head``, optional extra ``options``), ``variants`` (name -> ``attention``,
-``rho``, ``dn`` and the ``options`` that make it) and ``tables`` (name -> ``datasets``,
-``variants``, ``seeds``). A run is one (dataset, variant, seed): ``tools/train.py`` then
-``tools/test.py`` (per-layer masks kept, so LM-IoU per decoder layer is scored), each a
-subprocess with ``--cfg-options``, logs in ``work_root/<run>/``. After every run the results
-JSON is rewritten (atomically); a run already there with the same commands is skipped, so an
-interrupted grid goes on where it stopped. Latency is measured once per (benchmark scale,
-attention, rho) by ``tools/benchmark.py head --threads 1 --scopes decoder predict`` at the
-paper's head size, SPOT and masked attention interleaved in one process; DN adds nothing at
-inference. ``--report`` (and the end of every grid) prints the tables of
+``work_root``, ``datasets`` (name -> base ``config``, ``max_iters``, ``benchmark`` scale of
+``tools/benchmark.py head``, optional ``data`` (``out`` and ``args`` of the world
+``tools/make_demo_data.py`` makes when ``out`` is missing) and extra ``options``), ``variants``
+(name -> ``attention``, ``rho``, ``dn`` and the ``options`` that make it) and ``tables`` (name
+-> ``datasets``, ``variants``, ``seeds``). A run is one (dataset, variant, seed):
+``tools/train.py`` then ``tools/test.py`` (per-layer masks kept, so LM-IoU per decoder layer is
+scored), each a subprocess with ``--cfg-options``, logs in ``work_root/<run>/``. After every run
+the results JSON is rewritten (atomically); a run already there with the same commands is
+skipped, so an interrupted grid goes on where it stopped. Latency is measured once per
+(benchmark scale, attention, rho) by ``tools/benchmark.py head --threads 1 --scopes decoder
+predict`` at the paper's head size, SPOT and masked attention interleaved in one process; DN
+adds nothing at inference. ``--report`` (and the end of every grid) prints the tables of
 ``tools/ablation_report.py`` and, with ``--readme``, writes them between its markers.
 """
 import argparse
@@ -87,7 +87,6 @@ def schedule_options(max_iters: int) -> Dict[str, object]:
     """The demo schedule (configs/_base_/schedules/demo_cpu.py) scaled to ``max_iters``."""
     return {
         'train_cfg.max_iters': max_iters,
-        'train_cfg.val_interval': max_iters + 1,  # no validation: tools/test.py scores the run
         'param_scheduler.0.end': max_iters,
         'param_scheduler.0.milestones': [int(0.8 * max_iters)],
         'default_hooks.checkpoint.interval': max_iters,
@@ -106,13 +105,14 @@ def run_commands(spec: dict, run: dict) -> Dict[str, List[str]]:
     cfg_options += list(dataset.get('options', []))
     python = sys.executable
     train = [python, 'tools/train.py', dataset['config'], '--work-dir', work_dir, '--cfg-options']
+    no_validation = ['val_dataloader=None', 'val_cfg=None', 'val_evaluator=None']
     test = [
         python, 'tools/test.py', dataset['config'],
         osp.join(work_dir, f'iter_{dataset["max_iters"]}.pth'), '--work-dir', work_dir, '--out',
         osp.join(work_dir, 'metrics.json'), '--cfg-options'
     ]
     test_options = cfg_options + ['model.occ_head.test_cfg.return_layer_masks=True']
-    return dict(train=train + cfg_options, test=test + test_options)
+    return dict(train=train + cfg_options + no_validation, test=test + test_options)
 
 
 def run_logged(cmd: List[str], log_path: str) -> None:
@@ -125,6 +125,17 @@ def run_logged(cmd: List[str], log_path: str) -> None:
             tail = log.read()[-3000:]
         raise SystemExit(f'tools/ablation.py: {" ".join(cmd[1:3])} failed (exit '
                          f'{proc.returncode}); log {log_path}:\n{tail}')
+
+
+def code_version() -> str:
+    """The commit the runs are made at, with ``+dirty`` when tracked files differ from it."""
+
+    def git(*args):
+        return subprocess.run(['git', *args], cwd=REPO_ROOT, capture_output=True,
+                              text=True).stdout.strip()
+
+    commit = git('rev-parse', 'HEAD') or 'unknown'
+    return commit + ('+dirty' if git('status', '--porcelain', '--untracked-files=no') else '')
 
 
 def train_and_test(spec: dict, run: dict, commands: Dict[str, List[str]], runner: Runner) -> dict:
@@ -142,6 +153,7 @@ def train_and_test(spec: dict, run: dict, commands: Dict[str, List[str]], runner
         rho=variant['rho'],
         dn=variant['dn'],
         max_iters=spec['datasets'][run['dataset']]['max_iters'],
+        code=code_version(),
         commands={
             k: ' '.join(v[1:])
             for k, v in commands.items()
@@ -195,11 +207,13 @@ def measure_latencies(spec: dict, runs: List[dict], results: dict, runner: Runne
         write_results(spec['out'], results)
 
 
-def ensure_data(spec: dict, runner: Runner) -> None:
-    data = spec.get('data')
-    if data and not osp.isdir(osp.join(REPO_ROOT, data['out'])):
-        cmd = [sys.executable, 'tools/make_demo_data.py', '--out', data['out'], *data['args']]
-        runner(cmd, osp.join(spec['work_root'], 'make_demo_data.log'))
+def ensure_data(spec: dict, runs: List[dict], runner: Runner) -> None:
+    """Make the synthetic world of every dataset of ``runs`` that is not on disk yet."""
+    for name in sorted({run['dataset'] for run in runs}):
+        data = spec['datasets'][name].get('data')
+        if data and not osp.isdir(osp.join(REPO_ROOT, data['out'])):
+            cmd = [sys.executable, 'tools/make_demo_data.py', '--out', data['out'], *data['args']]
+            runner(cmd, osp.join(spec['work_root'], f'make_data_{name}.log'))
 
 
 def read_results(path: str) -> dict:
@@ -226,7 +240,7 @@ def selected(runs: List[dict], patterns: Optional[List[str]]) -> List[dict]:
 
 def run_grid(spec: dict, runs: List[dict], results: dict, runner: Runner) -> None:
     """Train and test every run not in ``results`` yet (same commands), saving after each."""
-    ensure_data(spec, runner)
+    ensure_data(spec, runs, runner)
     for index, run in enumerate(runs):
         commands = run_commands(spec, run)
         done = results['runs'].get(run['name'])

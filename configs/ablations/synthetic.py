@@ -4,23 +4,59 @@
 #   python tools/ablation.py configs/ablations/synthetic.py            # run what is missing
 #   python tools/ablation.py configs/ablations/synthetic.py --report   # tables only
 #
-# Every run is the demo config of its dataset (the paper's model at demo size) trained for
-# `max_iters` iterations with the schedule scaled to it, then tested on the held-out scenes with
-# the per-layer masks kept (LM-IoU). The run sizes are chosen so that the whole grid (22 runs)
-# takes about 100 minutes on a 2-core CPU. Latency is measured once per head design at the
-# paper's head size (tools/benchmark.py head, one thread): it does not depend on the weights.
+# Every run is the demo config of its dataset (the paper's model at demo size) on a half-size
+# world, trained for `max_iters` iterations with the schedule scaled to it, then tested on the
+# held-out scenes with the per-layer masks kept (LM-IoU). The run sizes are chosen so that the
+# whole grid (22 runs) takes about 100 minutes on a 2-core CPU. Latency is measured once per
+# head design at the paper's head size (tools/benchmark.py head, one thread): it does not depend
+# on the weights.
 out = 'docs/results/synthetic_ablation.json'
 work_root = 'work_dirs/ablation'
-# the demo world, as tools/demo.sh makes it
-data = dict(
-    out='data/demo',
-    args=[
-        '--num-train', '40', '--num-val', '4', '--nuscenes-range-scale', '0.5', '--building-shell',
-        '1.0'
-    ])
+# The demo worlds at half resolution (GT 64x64x8 at 0.8 m, LSS 32x32x4 at 1.6 m, images
+# 64 px high), so that a run trains long enough to predict occupancy: at the demo's full size
+# 150 KITTI iterations (what 100 minutes allow for 22 runs) predict nothing occupied
+# (SC IoU 0.04). Same model, same classes and class weights as the demo configs.
+_shell = [
+    '--num-train', '40', '--num-val', '4', '--building-shell', '1.0', '--grid', '64', '64', '8'
+]
+
+
+def _resize(root, image_size, occ_root=None):
+    """--cfg-options that point a demo config at a half-size world (pipeline steps 1 and 2 are
+    ImageAugmentation and LoadOccupancyGT in both demo configs)."""
+    size = f'[{image_size[0]},{image_size[1]}]'
+    options = [
+        'model.view_transformer.image_size=' + size, 'model.view_transformer.grid_size=[32,32,4]'
+    ]
+    for loader in ('train_dataloader', 'test_dataloader'):  # training runs no validation
+        options += [
+            f'{loader}.dataset.data_root={root}/', f'{loader}.dataset.pipeline.1.final_size={size}',
+            f'{loader}.dataset.pipeline.2.grid_size=[64,64,8]'
+        ]
+        if occ_root:
+            options.append(f'{loader}.dataset.occ_root={occ_root}')
+    return options
+
+
 datasets = dict(
-    kitti=dict(config='configs/spot_occ_kitti_demo.py', max_iters=150, benchmark='kitti'),
-    nuscenes=dict(config='configs/spot_occ_demo.py', max_iters=110, benchmark='nus'))
+    kitti=dict(
+        config='configs/spot_occ_kitti_demo.py',
+        max_iters=500,
+        benchmark='kitti',
+        data=dict(
+            out='data/ablation_kitti',
+            args=_shell + ['--img-size', '64', '224', '--format', 'kitti']),
+        options=_resize('data/ablation_kitti/kitti', (64, 224))),
+    nuscenes=dict(
+        config='configs/spot_occ_demo.py',
+        max_iters=300,
+        benchmark='nus',
+        data=dict(
+            out='data/ablation_nuscenes',
+            args=_shell +
+            ['--img-size', '64', '192', '--nuscenes-range-scale', '0.5', '--format', 'nuscenes']),
+        options=_resize('data/ablation_nuscenes/nuscenes', (64, 192),
+                        'data/ablation_nuscenes/nuscenes/nuScenes-Occupancy')))
 
 _head = 'model.occ_head.'
 _masked = {_head + 'cross_attn_type': 'masked', _head + 'guidance_pooling': 'max'}

@@ -18,7 +18,9 @@ SPEC = osp.join(REPO_ROOT, 'configs', 'ablations', 'synthetic.py')
 
 def _spec(tmp_path, **tables):
     spec = ablation.load_spec(SPEC)
-    spec.update(out=str(tmp_path / 'results.json'), work_root=str(tmp_path / 'work'), data=None)
+    spec.update(out=str(tmp_path / 'results.json'), work_root=str(tmp_path / 'work'))
+    for dataset in spec['datasets'].values():
+        dataset.pop('data')
     if tables:
         spec['tables'] = tables
     return spec
@@ -66,11 +68,11 @@ def test_commands_carry_schedule_seed_and_variant(tmp_path):
     run = next(r for r in ablation.expand_runs(spec) if r['name'] == 'kitti-masked-s1')
     commands = ablation.run_commands(spec, run)
     train = ' '.join(commands['train'])
-    for option in ('randomness.seed=1', 'train_cfg.max_iters=150', 'milestones=[120]',
+    for option in ('randomness.seed=1', 'train_cfg.max_iters=500', 'milestones=[400]',
                    'model.occ_head.cross_attn_type=masked', 'model.occ_head.dn_cfg=None'):
         assert option in train
     assert 'model.occ_head.test_cfg.return_layer_masks=True' in commands['test']
-    assert commands['test'][3].endswith('kitti-masked-s1/iter_150.pth')
+    assert commands['test'][3].endswith('kitti-masked-s1/iter_500.pth')
 
 
 def test_finished_runs_are_skipped_and_latency_measured_once_per_design(tmp_path):
