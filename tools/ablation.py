@@ -207,6 +207,45 @@ def measure_latencies(spec: dict, runs: List[dict], results: dict, runner: Runne
         write_results(spec['out'], results)
 
 
+def controls_commands(spec: dict, dataset: str, reference: dict) -> Dict[str, List[str]]:
+    """The trivial predictors of ``dataset``'s held-out scenes and the no-cameras control of
+    ``reference`` (the paper model's seed-0 run): the floors its scores are read against."""
+    work_dir = osp.join(spec['work_root'], f'{dataset}-controls')
+    config = spec['datasets'][dataset]['config']
+    options = list(spec['datasets'][dataset].get('options', []))
+    test = run_commands(spec, reference)['test']
+    no_cameras = test[:test.index('--out') + 1] + [osp.join(work_dir, 'no_cameras.json')]
+    no_cameras += ['--no-cameras'] + test[test.index('--cfg-options'):]
+    return dict(
+        trivial=[
+            sys.executable, 'tools/trivial_baselines.py', config, '--out',
+            osp.join(work_dir, 'trivial_baselines.json'), '--cfg-options', *options
+        ],
+        no_cameras=no_cameras)
+
+
+def measure_controls(spec: dict, runs: List[dict], results: dict, runner: Runner) -> None:
+    """Fill ``results['controls'][dataset]``: majority, all-empty and the no-cameras control."""
+    controls = results.setdefault('controls', {})
+    for run in runs:
+        if run['variant'] != 'spot_dn' or run['seed'] != 0 or run['dataset'] in controls:
+            continue
+        commands = controls_commands(spec, run['dataset'], run)
+        work_dir = osp.join(spec['work_root'], f'{run["dataset"]}-controls')
+        runner(commands['trivial'], osp.join(work_dir, 'trivial_baselines.log'))
+        runner(commands['no_cameras'], osp.join(work_dir, 'no_cameras.log'))
+        with open(osp.join(work_dir, 'trivial_baselines.json')) as f:
+            scores = json.load(f)
+        with open(osp.join(work_dir, 'no_cameras.json')) as f:
+            scores['no_cameras'] = json.load(f)
+        controls[run['dataset']] = dict(
+            scores=scores, commands={
+                k: ' '.join(v[1:])
+                for k, v in commands.items()
+            })
+        write_results(spec['out'], results)
+
+
 def ensure_data(spec: dict, runs: List[dict], runner: Runner) -> None:
     """Make the synthetic world of every dataset of ``runs`` that is not on disk yet."""
     for name in sorted({run['dataset'] for run in runs}):
@@ -251,6 +290,7 @@ def run_grid(spec: dict, runs: List[dict], results: dict, runner: Runner) -> Non
         results['runs'][run['name']] = train_and_test(spec, run, commands, runner)
         write_results(spec['out'], results)
     measure_latencies(spec, runs, results, runner)
+    measure_controls(spec, runs, results, runner)
 
 
 def main(argv=None, runner: Runner = run_logged) -> dict:

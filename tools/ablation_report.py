@@ -112,6 +112,13 @@ def main_table(spec: dict, results: dict, dataset: str) -> List[str]:
         lines.append(f'| {LABELS[variant]} | {len(miou)} | {_mean_text(miou)} | '
                      f'{_mean_text(sc)} | {lat.get("predict_ms", float("nan")):.0f} | '
                      f'{lat.get("decoder_ms", float("nan")):.0f} | {paper[0]} | {paper[1]} |')
+    scores = results.get('controls', {}).get(dataset, {}).get('scores', {})
+    for name, label in (('no_cameras', 'SPOT-CA + DN, every image flat grey (seed 0)'),
+                        ('majority', 'majority class per voxel (training split)'), ('all_empty',
+                                                                                    'all empty')):
+        if name in scores:
+            lines.append(f'| control: {label} | - | {scores[name]["SSC_mIoU"]:.2f} | '
+                         f'{scores[name]["SC_IoU"]:.2f} | | | | |')
     return lines
 
 

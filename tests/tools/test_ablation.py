@@ -38,8 +38,15 @@ class FakeRunner:
         if cmd[1] == 'tools/test.py':
             out = cmd[cmd.index('--out') + 1]
             name = osp.basename(osp.dirname(out))
+            miou = 1.0 if '--no-cameras' in cmd else self.miou[name]
             with open(out, 'w') as f:
-                json.dump(dict(SSC_mIoU=self.miou[name], SC_IoU=50.0, LM_IoU_1=40.0), f)
+                json.dump(dict(SSC_mIoU=miou, SC_IoU=50.0, LM_IoU_1=40.0), f)
+        elif cmd[1] == 'tools/trivial_baselines.py':
+            with open(cmd[cmd.index('--out') + 1], 'w') as f:
+                json.dump(
+                    dict(
+                        majority=dict(SSC_mIoU=2.0, SC_IoU=40.0),
+                        all_empty=dict(SSC_mIoU=0.0, SC_IoU=0.0)), f)
         elif cmd[1] == 'tools/benchmark.py':
             out = cmd[cmd.index('--json') + 1]
             scale = cmd[cmd.index('--dataset') + 1]
@@ -76,14 +83,14 @@ def test_commands_carry_schedule_seed_and_variant(tmp_path):
 
 
 def test_finished_runs_are_skipped_and_latency_measured_once_per_design(tmp_path):
-    main = dict(datasets=['kitti'], variants=['masked', 'spot'], seeds=[0, 1])
-    rho = dict(datasets=['kitti'], variants=['spot', 'spot_dn_rho002'], seeds=[0])
+    main = dict(datasets=['kitti'], variants=['masked', 'spot_dn'], seeds=[0, 1])
+    rho = dict(datasets=['kitti'], variants=['spot_dn', 'spot_dn_rho002'], seeds=[0])
     spec = _spec(tmp_path, main=main, rho=rho)
     miou = {
         'kitti-masked-s0': 10,
         'kitti-masked-s1': 11,
-        'kitti-spot-s0': 13,
-        'kitti-spot-s1': 14,
+        'kitti-spot_dn-s0': 13,
+        'kitti-spot_dn-s1': 14,
         'kitti-spot_dn_rho002-s0': 12
     }
     runner = FakeRunner(miou)
@@ -96,6 +103,12 @@ def test_finished_runs_are_skipped_and_latency_measured_once_per_design(tmp_path
         'kitti/masked/rho=None', 'kitti/spot/rho=0.08', 'kitti/spot/rho=0.02'
     }
     assert json.load(open(spec['out'])) == results
+    controls = results['controls']['kitti']  # once, from the paper model's seed-0 run
+    assert controls['scores']['no_cameras']['SSC_mIoU'] == 1.0
+    assert controls['scores']['majority']['SC_IoU'] == 40.0
+    no_cameras = [c for c in runner.calls if '--no-cameras' in c]
+    assert len(no_cameras) == 1 and 'kitti-spot_dn-s0/iter_500.pth' in no_cameras[0][3]
+    assert 'control: majority' in ablation_report.render(spec, results)
     again = FakeRunner(miou)
     ablation.run_grid(spec, runs, ablation.read_results(spec['out']), again)
     assert again.calls == []  # everything done: nothing reruns
