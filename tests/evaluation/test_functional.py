@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from projects.spot_occ.evaluation.functional import (confusion_matrix, lm_iou, lm_iou_stats,
-                                                     ssc_scores)
+                                                     occ3d_scores, ssc_scores)
 
 # 4 classes: 0 empty, 1, 2, and 3 absent from both GT and prediction; one ignored voxel.
 GT = np.array([0, 0, 1, 1, 1, 2, 2, 255, 0, 2, 0], dtype=np.uint8)
@@ -37,6 +37,81 @@ def test_confusion_matrix_rejects_bad_input(pred, gt, match):
 def test_prediction_on_ignored_voxels_is_not_checked_or_counted():
     confusion = confusion_matrix(np.array([1, 9]), np.array([1, 255]), num_classes=2)
     np.testing.assert_array_equal(confusion, [[0, 0], [0, 1]])
+
+
+def test_confusion_matrix_mask_leaves_voxels_out():
+    mask = np.ones(GT.shape, bool)
+    mask[[0, 4]] = False  # one (0, 0) and one (1, 2) voxel
+    expected = EXPECTED_CONFUSION.copy()
+    expected[0, 0] -= 1
+    expected[1, 2] -= 1
+    np.testing.assert_array_equal(confusion_matrix(PRED, GT, 4, mask=mask), expected)
+    grid_mask = mask.reshape(11, 1, 1)
+    np.testing.assert_array_equal(
+        confusion_matrix(PRED.reshape(11, 1, 1), GT.reshape(11, 1, 1), 4, mask=grid_mask), expected)
+    np.testing.assert_array_equal(
+        confusion_matrix(PRED, GT, 4, mask=np.ones(GT.shape, bool)), EXPECTED_CONFUSION)
+
+
+@pytest.mark.parametrize('mask', [np.ones(11, np.uint8), np.ones(10, bool)])
+def test_confusion_matrix_rejects_a_bad_mask(mask):
+    with pytest.raises(ValueError, match='mask must be bool of the GT shape'):
+        confusion_matrix(PRED, GT, 4, mask=mask)
+
+
+# Occ3D-style ids with 5 labels: 0 others, 1, 2, 3 absent everywhere, 4 = free (the last).
+OCC_GT = np.array([0, 0, 1, 1, 1, 4, 4, 4, 2, 255, 1], dtype=np.uint8)
+OCC_PRED = np.array([0, 1, 1, 1, 4, 4, 0, 2, 1, 2, 0], dtype=np.uint8)
+OCC_MASK = np.array([1, 1, 1, 1, 1, 1, 1, 1, 0, 1, 0], dtype=bool)
+
+
+def test_occ3d_scores_by_hand():
+    # in the mask, 255 left out: (0,0) (0,1) (1,1) (1,1) (1,4) (4,4) (4,0) (4,2)
+    scores = occ3d_scores(confusion_matrix(OCC_PRED, OCC_GT, 5, mask=OCC_MASK))
+    # others 1 / (2 + 2 - 1); label 1 2 / (3 + 3 - 2); label 2 predicted only: 0;
+    # label 3 absent: NaN, left out; free 1 / (3 + 2 - 1), not in the mean
+    np.testing.assert_allclose(scores['per_class_iou'], [1 / 3, 1 / 2, 0.0, np.nan, 1 / 4])
+    assert scores['miou'] == pytest.approx((1 / 3 + 1 / 2 + 0.0) / 3)
+    # without the mask (2,1) and (1,0) come in as well
+    unmasked = occ3d_scores(confusion_matrix(OCC_PRED, OCC_GT, 5))
+    np.testing.assert_allclose(unmasked['per_class_iou'], [1 / 4, 2 / 6, 0.0, np.nan, 1 / 4])
+    assert unmasked['miou'] == pytest.approx((1 / 4 + 1 / 3 + 0.0) / 3)
+
+
+def _challenge_miou(preds, gts, masks_camera, num_classes=18):
+    """``Metric_mIoU`` of the Occ3D challenge (use_image_mask=True), written out literally."""
+    hist = np.zeros((num_classes, num_classes))
+    for pred, gt, mask in zip(preds, gts, masks_camera):
+        masked_gt, masked_pred = gt[mask].flatten(), pred[mask].flatten()
+        k = (masked_gt >= 0) & (masked_gt < num_classes)
+        hist += np.bincount(
+            num_classes * masked_gt[k].astype(int) + masked_pred[k].astype(int),
+            minlength=num_classes**2).reshape(num_classes, num_classes)
+    with np.errstate(divide='ignore', invalid='ignore'):
+        per_class = np.diag(hist) / (hist.sum(1) + hist.sum(0) - np.diag(hist))
+    return np.nanmean(per_class[:num_classes - 1]), per_class
+
+
+def test_occ3d_scores_equal_the_challenge_formula():
+    rng = np.random.default_rng(0)
+    samples = []
+    for _ in range(3):
+        gt = rng.choice([0, 1, 2, 4, 11, 15, 16, 17, 17, 17, 17], size=(20, 20, 4))
+        gt[rng.random(gt.shape) < 0.05] = 255
+        pred = np.where(rng.random(gt.shape) < 0.6, gt, rng.integers(0, 17, gt.shape)) % 255
+        pred[pred == 9] = 8  # label 9 never predicted, never in the GT: NaN
+        samples.append((pred, gt, rng.random(gt.shape) < 0.7))
+    expected_miou, expected_per_class = _challenge_miou(*zip(*samples))
+    confusion = sum(confusion_matrix(p, g, 18, mask=m) for p, g, m in samples)
+    scores = occ3d_scores(confusion)
+    assert np.isnan(scores['per_class_iou'][9])
+    assert scores['miou'] == pytest.approx(expected_miou, rel=1e-12)
+    np.testing.assert_allclose(scores['per_class_iou'], expected_per_class, rtol=1e-12)
+
+
+def test_occ3d_scores_rejects_a_non_square_matrix():
+    with pytest.raises(ValueError, match=r'\(C, C\) with C >= 2'):
+        occ3d_scores(np.zeros((18, 17)))
 
 
 def test_ssc_scores_by_hand_semantickitti_convention():

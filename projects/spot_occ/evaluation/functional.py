@@ -24,8 +24,15 @@ Classes absent from both GT and prediction (zero union) are where the evaluators
 
 Where the denominator is non-zero all three give exactly ``tp / denominator`` (the official
 ``+ eps`` terms change the result by < 1e-12 relative at realistic voxel counts).
+
+Occ3D-nuScenes (:func:`occ3d_scores`) follows a third evaluator, ``Metric_mIoU`` of the
+CVPR 2023 occupancy challenge (OpenDriveLab/CVPR2023-3D-Occupancy-Prediction; Tian et al.,
+"Occ3D", NeurIPS 2023 Datasets and Benchmarks): Occ3D's own label ids, 0 = "others" and the
+LAST id (17) = free; IoU_c = TP_c / (GT_c + Pred_c - TP_c), NaN for a label absent from both
+GT and prediction; mIoU = ``nanmean`` over every label but free ("others" included). The
+voxels counted are those inside ``mask_camera`` (the ``mask`` of :func:`confusion_matrix`).
 """
-from typing import Dict, Tuple
+from typing import Dict, Optional, Tuple
 
 import numpy as np
 
@@ -35,7 +42,8 @@ ABSENT_CLASS_MODES = ('zero', 'nan', 'skip')
 def confusion_matrix(pred: np.ndarray,
                      gt: np.ndarray,
                      num_classes: int,
-                     ignore_index: int = 255) -> np.ndarray:
+                     ignore_index: int = 255,
+                     mask: Optional[np.ndarray] = None) -> np.ndarray:
     """Voxel counts per (GT class, predicted class); accumulable by summation.
 
     Args:
@@ -44,6 +52,8 @@ def confusion_matrix(pred: np.ndarray,
             ``ignore_index``.
         num_classes (int): C, empty class included.
         ignore_index (int): GT value of voxels left out. Defaults to 255.
+        mask (np.ndarray, optional): bool of the same shape; voxels where it is False are left
+            out as well (Occ3D's ``mask_camera``). Defaults to None: every voxel counts.
 
     Returns:
         np.ndarray: (C, C) int64, rows = GT class, columns = predicted class.
@@ -54,12 +64,23 @@ def confusion_matrix(pred: np.ndarray,
         raise ValueError(f'evaluation/functional.py: prediction shape {pred.shape} != GT '
                          f'shape {gt.shape}')
     keep = gt != ignore_index
+    if mask is not None:
+        keep &= _check_mask(mask, gt.shape)
     gt = gt[keep].astype(np.int64)
     pred = pred[keep].astype(np.int64)
     _check_range(gt, num_classes, 'GT')
     _check_range(pred, num_classes, 'prediction')
     counts = np.bincount(gt * num_classes + pred, minlength=num_classes * num_classes)
     return counts.reshape(num_classes, num_classes)  # (C, C)
+
+
+def _check_mask(mask: np.ndarray, shape: Tuple[int, ...]) -> np.ndarray:
+    mask = np.asarray(mask)
+    if mask.dtype != np.bool_ or mask.shape != shape:
+        raise ValueError(f'evaluation/functional.py: mask must be bool of the GT shape {shape}, '
+                         f'got {mask.dtype} {mask.shape} (Occ3D stores its masks as uint8: '
+                         'convert with .astype(bool))')
+    return mask
 
 
 def _check_range(values: np.ndarray, num_classes: int, what: str) -> None:
@@ -114,6 +135,35 @@ def ssc_scores(confusion: np.ndarray, absent_class: str = 'zero') -> Dict[str, o
         recall=float(_divide(geo_tp, geo_tp + geo_fn, absent_class)),
         miou=float(semantic.mean()) if semantic.size else float('nan'),
         per_class_iou=per_class_iou)
+
+
+def occ3d_scores(confusion: np.ndarray) -> Dict[str, object]:
+    """Occ3D-nuScenes mIoU (fraction) from a split-level confusion matrix in Occ3D's ids.
+
+    The challenge's formula: ``IoU_c = diag / (row sum + column sum - diag)`` per label,
+    0/0 = NaN (a label absent from both GT and prediction), ``miou = nanmean`` over labels
+    0..C-2, i.e. every label but the last, free (module docstring).
+
+    Args:
+        confusion (np.ndarray): (C, C) counts indexed by Occ3D ids (C = 18: 0 others .. 16
+            vegetation, 17 free), rows GT, columns prediction, summed over the split; the
+            voxels are usually those inside ``mask_camera``.
+
+    Returns:
+        dict: ``miou`` (float; NaN when every non-free label is absent) and ``per_class_iou``
+        ((C,) float64, free included, NaN where absent).
+    """
+    confusion = np.asarray(confusion, dtype=np.int64)
+    if confusion.ndim != 2 or confusion.shape[0] != confusion.shape[1] or confusion.shape[0] < 2:
+        raise ValueError(f'evaluation/functional.py: confusion must be (C, C) with C >= 2 (the '
+                         f'last label free), got {confusion.shape}')
+    tp = np.diag(confusion)
+    union = confusion.sum(axis=0) + confusion.sum(axis=1) - tp
+    per_class_iou = _divide(tp, union, 'nan')  # (C,)
+    labels = per_class_iou[:-1]  # free excluded
+    present = labels[~np.isnan(labels)]
+    return dict(
+        miou=float(present.mean()) if present.size else float('nan'), per_class_iou=per_class_iou)
 
 
 def _occupancy_counts(confusion: np.ndarray) -> Tuple[int, int, int]:
