@@ -56,6 +56,7 @@ import torch
 
 RAY_IOU_THRESHOLDS = (1.0, 2.0, 4.0)  # metres
 SPARSEOCC_TOP_PITCH = 0.21  # rad: the pitch sequence goes on while its last entry is below
+OUTSIDE = 128  # voxel code of the border around the grid (bits 0..6: the grids cast together)
 
 
 def sparseocc_pitches(num_pitches: Optional[int] = None) -> List[float]:
@@ -116,71 +117,77 @@ def _start(origins: torch.Tensor, directions: torch.Tensor, lower: torch.Tensor,
            num_grids: int) -> Dict[str, torch.Tensor]:
     """Marching state of all N = K * R rays, every entry with leading dimension N.
 
-    ``ray`` (N,) its index; ``voxel`` (N, 3) the current voxel; ``step`` (N, 3) +-1 per axis;
-    ``face_offset`` and ``inv`` (N, 3) such that the next voxel face along each axis is
-    ``(voxel * size + face_offset) * inv`` metres away (inf along an axis the ray is parallel
-    to); ``t_entry`` (N,) where the ray entered the current voxel; ``was_inside`` (N,);
-    ``pending`` (N, G) not yet hit in grid g and still marching.
+    ``ray`` (N,) its index; ``voxel`` (N, 3) the current voxel (float64, whole numbers);
+    ``step`` (N, 3) +-1 per axis; ``face_offset`` and ``inv`` (N, 3) such that the next voxel
+    face along each axis is ``(voxel * size + face_offset) * inv`` metres away (inf along an
+    axis the ray is parallel to); ``t_entry`` (N,) where the ray entered the current voxel;
+    ``was_inside`` (N,); ``pending`` (N,) uint8, bit g set while grid g has not been hit and
+    the ray still marches.
     """
     num_origins, num_rays = origins.shape[0], directions.shape[0]
     origin = origins[:, None].expand(-1, num_rays, -1).reshape(-1, 3)  # (N, 3)
     direction = directions[None].expand(num_origins, -1, -1).reshape(-1, 3)  # (N, 3)
     num, device = origin.shape[0], origins.device
-    step = torch.where(direction >= 0, 1, -1)  # (N, 3) int64
+    step = torch.where(direction >= 0, 1.0, -1.0).double()  # (N, 3)
     parallel = direction == 0
     face_offset = lower + (step > 0) * size - origin  # (N, 3): next face minus origin
     return dict(
         ray=torch.arange(num, device=device),
-        voxel=torch.floor((origin - lower) / size).long(),
+        voxel=torch.floor((origin - lower) / size),
         step=step,
         face_offset=torch.where(parallel, math.inf, face_offset),
         inv=torch.where(parallel, 1.0, 1.0 / direction),
         t_entry=torch.zeros(num, dtype=torch.float64, device=device),
         was_inside=torch.zeros(num, dtype=torch.bool, device=device),
-        pending=torch.ones(num, num_grids, dtype=torch.bool, device=device))
+        pending=torch.full((num, ), 2**num_grids - 1, dtype=torch.uint8, device=device))
 
 
-def _march_step(state: Dict[str, torch.Tensor], grids: torch.Tensor, dims: torch.Tensor,
-                size: torch.Tensor, free_label: int, max_range: float,
+def _march_step(state: Dict[str, torch.Tensor], codes: torch.Tensor, strides: torch.Tensor,
+                dims: torch.Tensor, size: torch.Tensor, max_range: float,
                 check_outside: bool) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Look at the current voxel of every ray and step it to the next one (one DDA step).
 
     Args:
         state (dict): see :func:`_start`; updated in place for the A rays it holds.
-        grids (torch.Tensor): (G, X * Y * Z) labels.
-        dims (torch.Tensor): (3,) the grid shape.
+        codes (torch.Tensor): ((X + 2) * (Y + 2) * (Z + 2),) uint8 of the grid padded by one
+            voxel: bit g set where grid g is not free, :data:`OUTSIDE` on the border.
+        strides (torch.Tensor): (3,) float64 flat strides of the padded grid.
+        dims (torch.Tensor): (3,) float64 grid shape.
         size (torch.Tensor): (3,) voxel size.
-        free_label (int): the label rays pass through.
         max_range (float): voxels entered at or beyond this distance are not looked at.
-        check_outside (bool): test for rays outside the grid that move away from it (needed
-            only when some origin is outside the grid).
+        check_outside (bool): some origin is outside the grid: stop the rays outside it that
+            move away from it.
 
     Returns:
-        tuple[torch.Tensor, torch.Tensor, torch.Tensor]: (A, G) bool new hits, (A, G) the
-        labels of the current voxels and (A,) the distance at which the rays leave them.
+        tuple[torch.Tensor, torch.Tensor, torch.Tensor]: (A,) uint8 the grids newly hit (bit
+        g), the (A, 3) voxels looked at and (A,) the distance at which the rays leave them.
     """
     voxel, step = state['voxel'], state['step']
-    inside = ((voxel >= 0) & (voxel < dims)).all(dim=1)  # (A,)
-    flat = (voxel[:, 0] * dims[1] + voxel[:, 1]) * dims[2] + voxel[:, 2]  # (A,)
-    labels = grids[:, torch.where(inside, flat, 0)].T  # (A, G)
-    in_range = state['t_entry'] < max_range
-    new_hit = state['pending'] & (inside & in_range)[:, None] & (labels != free_label)
+    border = torch.minimum(voxel.clamp(min=-1.0), dims)  # (A, 3); finished rays march on
+    code = codes[(border @ strides).long() + strides.sum().long()]  # (A,) uint8, +1 per axis
+    inside = code != OUTSIDE
+    new_hit = state['pending'] & code  # (A,); the border code holds no grid bit
+    stop = state['was_inside'] & ~inside  # left the grid
+    if max_range < math.inf:
+        in_range = state['t_entry'] < max_range
+        new_hit.masked_fill_(~in_range, 0)
+        stop |= ~in_range
     faces = (voxel * size + state['face_offset']) * state['inv']  # (A, 3) to the next faces
-    t_exit = faces.min(dim=1).values  # (A,)
-    x_before_y = faces[:, 0] < faces[:, 1]
-    move_x = x_before_y & (faces[:, 0] < faces[:, 2])
-    move_y = ~x_before_y & (faces[:, 1] < faces[:, 2])  # ties: z, then y, then x
+    t_x, t_y, t_z = faces.unbind(dim=1)
+    t_exit = torch.minimum(torch.minimum(t_x, t_y), t_z)  # (A,)
+    x_before_y = t_x < t_y
+    move_x = x_before_y & (t_x < t_z)
+    move_y = ~x_before_y & (t_y < t_z)  # ties: z, then y, then x
     move = torch.stack((move_x, move_y, ~(move_x | move_y)), dim=1)  # (A, 3) one True a row
-    stop = (state['was_inside'] & ~inside) | ~in_range  # left the grid, or out of range
     if check_outside:
         parallel = torch.isinf(state['face_offset'])
         away = ((voxel < 0) & ((step < 0) | parallel)) | ((voxel >= dims) & ((step > 0) | parallel))
         stop |= away.any(dim=1)
-    state['pending'] = state['pending'] & ~new_hit & ~stop[:, None]
+    state['pending'] = (state['pending'] & ~new_hit).masked_fill_(stop, 0)
     state['was_inside'] = state['was_inside'] | inside
     state['voxel'] = voxel + move * step
     state['t_entry'] = t_exit
-    return new_hit, labels, t_exit
+    return new_hit, voxel, t_exit
 
 
 def first_hits(occ: torch.Tensor,
@@ -199,7 +206,8 @@ def first_hits(occ: torch.Tensor,
     share the walk.
 
     Args:
-        occ (torch.Tensor): (X, Y, Z) or (G, X, Y, Z) integer labels; the device of the walk.
+        occ (torch.Tensor): (X, Y, Z) or (G, X, Y, Z) integer labels, G <= 7; the device of
+            the walk.
         origins (torch.Tensor): (K, 3) ray origins in metres, the frame of ``pc_range``;
             outside the grid is allowed.
         directions (torch.Tensor): (R, 3) unit directions.
@@ -215,43 +223,58 @@ def first_hits(occ: torch.Tensor,
         an (X, Y, Z) ``occ``, (G, K, R) for (G, X, Y, Z).
     """
     grids = occ[None] if occ.dim() == 3 else occ  # (G, X, Y, Z)
-    if grids.dim() != 4 or grids.is_floating_point():
+    if grids.dim() != 4 or grids.is_floating_point() or grids.shape[0] > 7:
         raise ValueError(f'evaluation/ray_iou.py: occ must be (X, Y, Z) or (G, X, Y, Z) '
-                         f'integer labels, got {tuple(occ.shape)} {occ.dtype}')
+                         f'integer labels with G <= 7, got {tuple(occ.shape)} {occ.dtype}')
     num_grids = grids.shape[0]
     lower, size, dims = _grid_geometry(grids.shape[1:], voxel_size, pc_range, grids.device)
     origins = torch.as_tensor(origins, dtype=torch.float64).to(grids.device).reshape(-1, 3)
     directions = torch.as_tensor(directions, dtype=torch.float64).to(grids.device).reshape(-1, 3)
     state = _start(origins, directions, lower, size, num_grids)
     max_range = math.inf if max_range is None else float(max_range)
-    labels, depth = _walk(state, grids.reshape(num_grids, -1), dims, size, free_label, max_range)
+    labels, depth = _walk(state, grids, dims, size, free_label, max_range)
     shape = (num_grids, origins.shape[0], directions.shape[0])
     labels, depth = labels.T.reshape(shape), depth.T.reshape(shape)  # (G, K, R)
     return (labels[0], depth[0]) if occ.dim() == 3 else (labels, depth)
 
 
-def _walk(state: Dict[str,
-                      torch.Tensor], grids: torch.Tensor, dims: torch.Tensor, size: torch.Tensor,
-          free_label: int, max_range: float) -> Tuple[torch.Tensor, torch.Tensor]:
-    """Step all rays of ``state`` until none marches; (N, G) hit labels and depths."""
-    num, num_grids = state['pending'].shape
-    device = grids.device
+def _walk(state: dict, grids: torch.Tensor, dims: torch.Tensor, size: torch.Tensor, free_label: int,
+          max_range: float) -> Tuple[torch.Tensor, torch.Tensor]:
+    """Step all rays of ``state`` through the (G, X, Y, Z) ``grids`` until none marches;
+    (N, G) hit labels and depths."""
+    (num, ), num_grids, device = state['pending'].shape, grids.shape[0], grids.device
     labels = torch.full((num, num_grids), free_label, dtype=torch.int64, device=device)
     depth = torch.full((num, num_grids), math.nan, dtype=torch.float64, device=device)
+    bits = 2**torch.arange(num_grids, device=device, dtype=torch.uint8)  # (G,)
+    codes = _padded_codes(grids, free_label, bits)  # (X + 2, Y + 2, Z + 2)
+    strides = torch.tensor(codes.stride(), dtype=torch.float64, device=device)
+    dims = dims.double()
     check_outside = not bool(((state['voxel'] >= 0) & (state['voxel'] < dims)).all())
     for _ in range(_max_steps(state['voxel'], dims)):
-        new_hit, hit_labels, t_exit = _march_step(state, grids, dims, size, free_label, max_range,
-                                                  check_outside)
-        rows, cols = new_hit.nonzero(as_tuple=True)
-        labels[state['ray'][rows], cols] = hit_labels[rows, cols].long()
+        new_hit, voxel, t_exit = _march_step(state, codes.reshape(-1), strides, dims, size,
+                                             max_range, check_outside)
+        rows, cols = ((new_hit[:, None] & bits) != 0).nonzero(as_tuple=True)  # (hits,) each
+        x, y, z = voxel[rows].long().unbind(dim=1)
+        labels[state['ray'][rows], cols] = grids[cols, x, y, z].long()
         depth[state['ray'][rows], cols] = t_exit[rows]
-        marching = state['pending'].any(dim=1)  # (A,)
+        marching = state['pending'] != 0  # (A,)
         num_marching = int(marching.sum())
         if num_marching == 0:
             break
         if num_marching < 0.8 * marching.numel():  # compact; else carry the finished along
             state = {key: value[marching] for key, value in state.items()}
     return labels, depth
+
+
+def _padded_codes(grids: torch.Tensor, free_label: int, bits: torch.Tensor) -> torch.Tensor:
+    """(X + 2, Y + 2, Z + 2) uint8: bit g set where grid g is not free, OUTSIDE on the border."""
+    occupied = (grids != free_label).to(torch.uint8) * bits[:, None, None, None]  # (G, X, Y, Z)
+    codes = torch.full([n + 2 for n in grids.shape[1:]],
+                       OUTSIDE,
+                       dtype=torch.uint8,
+                       device=grids.device)
+    codes[1:-1, 1:-1, 1:-1] = occupied.sum(dim=0, dtype=torch.uint8)  # distinct bits: an OR
+    return codes
 
 
 def _max_steps(voxel: torch.Tensor, dims: torch.Tensor) -> int:
