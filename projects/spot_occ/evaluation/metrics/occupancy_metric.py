@@ -175,9 +175,10 @@ class OccupancyMetric(BaseMetric):
             ``'zero'`` (SemanticKITTI's evaluator), ``'nan'`` (OpenOccupancy's) or ``'skip'``
             (nanmean, unofficial); see :mod:`projects.spot_occ.evaluation.functional`.
             Defaults to None: ``'zero'``.
-        with_ray_iou (bool, optional): Occ3D only: also RayIoU (about a second per sample on
-            one CPU thread, see ``tools/benchmark.py occ3d-metric``; it runs on the device of
-            ``pred_occ``). Defaults to None: True with ``benchmark='occ3d'``.
+        with_ray_iou (bool, optional): Occ3D only: also RayIoU (0.2 to 1 s per sample on one
+            CPU thread, the sparser the scene the slower, see ``tools/benchmark.py
+            occ3d-metric``; it runs on the device of ``pred_occ``). Defaults to None: True with
+            ``benchmark='occ3d'``.
         submission_dir (str, optional): when set, every prediction is also written there in
             ``submission_format``. Defaults to None.
         submission_format (str, optional): ``'semantickitti'`` (raw-id ``.label`` files) or
