@@ -61,7 +61,8 @@ class Camera:
     Args:
         name (str): ``CAM_FRONT`` ... or ``image_2``.
         cam2img (np.ndarray): (4, 4) intrinsics padded to 4x4 (KITTI P2 keeps its translation).
-        cam2lidar (np.ndarray): (4, 4) camera -> lidar frame.
+        cam2lidar (np.ndarray): (4, 4) camera -> the scene frame: the lidar frame, or the ego
+            frame of an Occ3D scene (``DatasetProfile.frame``).
         img_size (tuple[int, int]): (H, W).
     """
 
@@ -102,9 +103,17 @@ def nuscenes_lidar2ego() -> np.ndarray:
     return pose_matrix(*NUSCENES_LIDAR2EGO)
 
 
-def nuscenes_cameras(img_size: Tuple[int, int]) -> List[Camera]:
-    """The 6 surround cameras, intrinsics scaled to ``img_size``, poses in the lidar frame."""
-    ego2lidar = np.linalg.inv(nuscenes_lidar2ego())
+def nuscenes_cameras(img_size: Tuple[int, int], frame: str = 'lidar') -> List[Camera]:
+    """The 6 surround cameras, intrinsics scaled to ``img_size``.
+
+    Args:
+        img_size (tuple[int, int]): (H, W).
+        frame (str): frame of the poses (``Camera.cam2lidar``): ``'lidar'``, or ``'ego'``
+            (the grid frame of Occ3D). Defaults to ``'lidar'``.
+    """
+    if frame not in ('lidar', 'ego'):
+        raise ValueError(f'synthetic/calibration.py: frame must be lidar or ego, got {frame!r}')
+    ego2lidar = np.linalg.inv(nuscenes_lidar2ego()) if frame == 'lidar' else np.eye(4)
     resize = resize_matrix(NUSCENES_SOURCE_SIZE, img_size)
     cameras = []
     for name, ((fx, fy, cx, cy), quat, trans) in NUSCENES_CAMERAS.items():

@@ -2,9 +2,10 @@
 
 The generator places objects of a dataset-independent *kind* (``'road'``, ``'trunk'``,
 ``'bicyclist'`` ...). A :class:`DatasetProfile` maps every kind to a class name of the target
-dataset (nuScenes-Occupancy or SemanticKITTI SSC), fixes the occupancy range, the default grid,
-the ego geometry (ground height in the "lidar" frame, the direction the ego drives along) and the
-LiDAR pattern. A kind the dataset has no class for (``traffic_cone`` in SemanticKITTI) is simply
+dataset (nuScenes-Occupancy, SemanticKITTI SSC or Occ3D-nuScenes), fixes the occupancy range, the
+default grid, the frame of the grid (the LiDAR frame, or the ego frame for Occ3D), the ego
+geometry (ground height in that frame, the direction the ego drives along), the sensor rig and
+the LiDAR pattern. A kind the dataset has no class for (``traffic_cone`` in SemanticKITTI) is simply
 not generated for it.
 
 Class indices: 0 = empty, 1..C-1 = classes (``class_names``, index = position, from
@@ -15,7 +16,7 @@ from typing import Dict, Tuple
 
 import numpy as np
 
-from ..class_names import KITTI_OCC_CLASSES, NUSCENES_OCC_CLASSES
+from ..class_names import KITTI_OCC_CLASSES, NUSCENES_OCC_CLASSES, OCC3D_TRAIN_CLASSES
 
 # kind -> (RGB base colour, LiDAR reflectivity in [0, 1]).
 KIND_APPEARANCE: Dict[str, Tuple[Tuple[int, int, int], float]] = {
@@ -102,14 +103,14 @@ class DatasetProfile:
     """Everything dataset-specific about a synthetic scene.
 
     Args:
-        name (str): ``'nuscenes'`` or ``'kitti'``.
+        name (str): ``'nuscenes'``, ``'kitti'`` or ``'occ3d'``.
         class_names (tuple[str]): class names, index = class id, 0 = empty.
         kind_to_class (dict[str, str]): kind -> class name; kinds missing here are not generated.
-        point_cloud_range (tuple[float]): ``(x0, y0, z0, x1, y1, z1)`` of the grid, lidar frame.
+        point_cloud_range (tuple[float]): ``(x0, y0, z0, x1, y1, z1)`` of the grid, in ``frame``.
         default_grid_size (tuple[int, int, int]): demo grid ``(X, Y, Z)``.
         default_img_size (tuple[int, int]): demo image ``(H, W)``.
-        ground_z (float): height of the road surface in the lidar frame (m).
-        forward_yaw (float): yaw (rad) of the ego's driving direction in the lidar frame.
+        ground_z (float): height of the road surface in ``frame`` (m).
+        forward_yaw (float): yaw (rad) of the ego's driving direction in ``frame``.
         lidar_elevation_deg (tuple[float, float]): lowest and highest beam elevation.
         lidar_num_beams (int): beams of the spinning LiDAR.
         lidar_intensity_scale (float): intensity range maximum (255 nuScenes, 1 KITTI).
@@ -118,6 +119,11 @@ class DatasetProfile:
         aggregate_sweeps (int): extra LiDAR sweeps from poses ahead along the street that count
             towards :attr:`SyntheticScene.seen` (SemanticKITTI labels come from aggregated
             future scans; unseen voxels are its ``invalid`` ones).
+        frame (str): frame of the grid, the primitives and the cameras: ``'lidar'``
+            (nuScenes-Occupancy, SemanticKITTI) or ``'ego'`` (Occ3D, REFERENCE section 10; the
+            LiDAR then stands at ``lidar2ego``). Defaults to ``'lidar'``.
+        rig (str): the sensor rig, ``'nuscenes'`` (6 cameras, LiDAR points ``x y z i ring``)
+            or ``'kitti'`` (image_2, ``x y z i``). Defaults to ``'nuscenes'``.
     """
 
     name: str
@@ -133,6 +139,8 @@ class DatasetProfile:
     lidar_intensity_scale: float
     street_s_range: Tuple[float, float]
     aggregate_sweeps: int
+    frame: str = 'lidar'
+    rig: str = 'nuscenes'
     kind_ids: Dict[str, int] = field(init=False)
 
     def __post_init__(self) -> None:
@@ -141,6 +149,10 @@ class DatasetProfile:
         if unknown or missing:
             raise ValueError(f'synthetic/kinds.py: profile {self.name!r} has unknown kinds '
                              f'{sorted(unknown)} or class names {sorted(missing)}')
+        if self.frame not in ('lidar', 'ego') or self.rig not in ('nuscenes', 'kitti'):
+            raise ValueError(
+                f'synthetic/kinds.py: profile {self.name!r} has frame '
+                f'{self.frame!r} (lidar / ego) and rig {self.rig!r} (nuscenes / kitti)')
         ids = {k: self.class_names.index(c) for k, c in self.kind_to_class.items()}
         object.__setattr__(self, 'kind_ids', ids)
 
@@ -189,13 +201,33 @@ KITTI_PROFILE = DatasetProfile(
     lidar_num_beams=64,
     lidar_intensity_scale=1.0,
     street_s_range=(4.0, 50.0),
-    aggregate_sweeps=8)
+    aggregate_sweeps=8,
+    rig='kitti')
 
-PROFILES = {'nuscenes': NUSCENES_PROFILE, 'kitti': KITTI_PROFILE}
+# Occ3D-nuScenes: the nuScenes world and rig, its grid in the ego frame (origin on the ground
+# under the rear axle, x forward), 0.4 m voxels. Its train ids (OCC3D_TRAIN_CLASSES) add
+# "others" (17), which no kind generates; the Occ3D writer stores the label noise as "others".
+OCC3D_PROFILE = DatasetProfile(
+    name='occ3d',
+    class_names=OCC3D_TRAIN_CLASSES,
+    kind_to_class=_NUSCENES_KIND_TO_CLASS,
+    point_cloud_range=(-40.0, -40.0, -1.0, 40.0, 40.0, 5.4),
+    default_grid_size=(200, 200, 16),
+    default_img_size=(128, 352),
+    ground_z=0.0,
+    forward_yaw=0.0,
+    lidar_elevation_deg=(-30.67, 10.67),
+    lidar_num_beams=32,
+    lidar_intensity_scale=255.0,
+    street_s_range=(-38.0, 38.0),  # guaranteed objects inside the +-40 m grid
+    aggregate_sweeps=0,
+    frame='ego')
+
+PROFILES = {'nuscenes': NUSCENES_PROFILE, 'kitti': KITTI_PROFILE, 'occ3d': OCC3D_PROFILE}
 
 
 def get_profile(name: str) -> DatasetProfile:
-    """The profile called ``name`` (``'nuscenes'`` or ``'kitti'``)."""
+    """The profile called ``name`` (``'nuscenes'``, ``'kitti'`` or ``'occ3d'``)."""
     if name not in PROFILES:
         raise ValueError(f'synthetic/kinds.py: unknown dataset {name!r}, '
                          f'expected one of {sorted(PROFILES)}')

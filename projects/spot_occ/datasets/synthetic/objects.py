@@ -47,10 +47,15 @@ MAX_TRIES = 200
 
 
 class Placer:
-    """Non-overlapping footprints ``(s0, s1, t0, t1)`` in the street frame; starts with the ego."""
+    """Non-overlapping footprints ``(s0, s1, t0, t1)`` in the street frame; starts with the ego.
 
-    def __init__(self) -> None:
-        self.footprints = [(-3.5, 3.5, -1.5, 1.5)]
+    Args:
+        ego_path_length (float): the ego's footprint reaches this far ahead along s (m), kept
+            free for the later frames of a drive (Occ3D scenes). Defaults to 0.
+    """
+
+    def __init__(self, ego_path_length: float = 0.0) -> None:
+        self.footprints = [(-3.5, 3.5 + ego_path_length, -1.5, 1.5)]
 
     def place(self,
               s: float,

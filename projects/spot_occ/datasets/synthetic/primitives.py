@@ -8,6 +8,7 @@ survive coarse grids.
 
 Glossary: P points, (X, Y, Z) grid shape, K kinds.
 """
+import dataclasses
 from dataclasses import dataclass
 from typing import Optional, Sequence, Tuple
 
@@ -165,6 +166,16 @@ class Ellipsoid:
     def contains(self, points: np.ndarray, min_half: np.ndarray) -> np.ndarray:
         radii = np.maximum(np.asarray(self.radii), np.sqrt(3.0) * min_half)
         return np.sum(((points - np.asarray(self.center)) / radii)**2, axis=1) <= 1.0
+
+
+def translate(primitive, offset: Sequence[float]):
+    """The primitive (Box, Cylinder or Ellipsoid) moved by ``offset`` (x, y, z) metres."""
+    x, y, z = (float(v) for v in offset)
+    if isinstance(primitive, Cylinder):
+        (cx, cy), (z0, z1) = primitive.center, primitive.z_range
+        return dataclasses.replace(primitive, center=(cx + x, cy + y), z_range=(z0 + z, z1 + z))
+    cx, cy, cz = primitive.center
+    return dataclasses.replace(primitive, center=(cx + x, cy + y, cz + z))
 
 
 def voxelize(primitives: Sequence, grid: GridSpec, kind_ids: dict) -> np.ndarray:

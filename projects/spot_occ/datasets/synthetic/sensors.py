@@ -131,8 +131,9 @@ def simulate_lidar(labels: np.ndarray,
                    num_azimuth: int,
                    rng: np.random.Generator,
                    seen: Optional[np.ndarray] = None,
-                   range_noise: float = 0.01) -> np.ndarray:
-    """Spin the profile's LiDAR at the lidar origin.
+                   range_noise: float = 0.01,
+                   lidar2scene: Optional[np.ndarray] = None) -> np.ndarray:
+    """Spin the profile's LiDAR at the lidar origin (or at the pose ``lidar2scene``).
 
     Args:
         labels (np.ndarray): (X, Y, Z) uint8 class ids.
@@ -142,23 +143,29 @@ def simulate_lidar(labels: np.ndarray,
         rng (np.random.Generator): range and intensity noise.
         seen (np.ndarray, optional): (X * Y * Z,) bool, marks every voxel a beam entered.
         range_noise (float): range noise standard deviation (m). Defaults to 0.01.
+        lidar2scene (np.ndarray, optional): (4, 4) rigid pose of the LiDAR in the frame of
+            ``grid`` (an Occ3D scene's ego frame). Defaults to None: the grid is in the lidar
+            frame.
 
     Returns:
-        np.ndarray: (P, 5) float32 ``x, y, z, intensity, ring`` for nuScenes, (P, 4)
-        ``x, y, z, intensity`` for KITTI (intensity in [0, 1]).
+        np.ndarray: (P, 5) float32 ``x, y, z, intensity, ring`` for the nuScenes rig, (P, 4)
+        ``x, y, z, intensity`` for KITTI (intensity in [0, 1]); x, y, z in the lidar frame.
     """
     dirs, ring = lidar_directions(profile.lidar_num_beams, profile.lidar_elevation_deg, num_azimuth)
-    hits = cast_rays(solid_mask(labels), grid, np.zeros(3), dirs, seen=seen)
+    origin, scene_dirs = np.zeros(3), dirs  # (3,), (R, 3) unit vectors in the grid's frame
+    if lidar2scene is not None:
+        origin, scene_dirs = lidar2scene[:3, 3], dirs @ lidar2scene[:3, :3].T
+    hits = cast_rays(solid_mask(labels), grid, origin, scene_dirs, seen=seen)
     hit = hits.hit
     ranges = hits.t[hit] + rng.normal(0.0, range_noise, int(hit.sum()))
     xyz = dirs[hit] * ranges[:, None]
     vox = hits.voxel[hit]
     reflect = class_reflectivity(profile)[labels[vox[:, 0], vox[:, 1], vox[:, 2]]]
     face = np.clip(hits.face[hit], 0, 2)
-    cos_incidence = np.abs(dirs[hit][np.arange(face.size), face])
+    cos_incidence = np.abs(scene_dirs[hit][np.arange(face.size), face])
     intensity = np.clip(reflect * (0.4 + 0.6 * cos_incidence) + rng.normal(0.0, 0.02, face.size),
                         0.0, 1.0)
     columns = [xyz, intensity[:, None] * profile.lidar_intensity_scale]
-    if profile.name == 'nuscenes':
+    if profile.rig == 'nuscenes':
         columns.append(ring[hit, None])
     return np.concatenate(columns, 1).astype(np.float32)

@@ -2,7 +2,8 @@
 
 Everything is deterministic in ``(seed, index)``. The grid and images can have any size: the
 scene is planned in metres, voxelised at the requested grid and rendered at the requested
-image size with the real (scaled) calibration.
+image size with the real (scaled) calibration. A drive (the frames of an Occ3D scene) is the
+same ``(seed, index)`` world seen from the ego at several places along its lane (``ego_s``).
 
 Glossary: N cameras, (H, W) image size, (X, Y, Z) grid shape, P LiDAR points.
 """
@@ -16,7 +17,7 @@ from ..class_names import IGNORE_INDEX
 from .calibration import Camera, kitti_cameras, nuscenes_cameras, nuscenes_lidar2ego
 from .kinds import DatasetProfile, get_profile
 from .objects import Placer, barriers_and_fences, sign_and_lights, thing_primitives
-from .primitives import GridSpec, voxelize
+from .primitives import GridSpec, translate, voxelize
 from .raycast import cast_rays
 from .sensors import lidar_directions, render_cameras, simulate_lidar, solid_mask
 from .street import (BUILDING_SHELL, StreetFrame, building_primitives, ground_primitives,
@@ -25,7 +26,8 @@ from .street import (BUILDING_SHELL, StreetFrame, building_primitives, ground_pr
 
 @dataclass
 class SyntheticScene:
-    """A generated scene with its sensor data, all in the lidar (= occupancy grid) frame.
+    """A generated scene with its sensor data, in the frame of its occupancy grid (the lidar
+    frame, or the ego frame of an Occ3D profile; LiDAR points are always in the lidar frame).
 
     Args:
         profile (DatasetProfile): dataset classes and geometry.
@@ -35,11 +37,17 @@ class SyntheticScene:
             see this one.
         seen (np.ndarray): (X, Y, Z) bool, voxels entered by at least one camera or LiDAR ray
             (including the profile's aggregated sweeps).
+        seen_camera (np.ndarray): (X, Y, Z) bool, voxels entered by a camera ray (Occ3D's
+            ``mask_camera``: every voxel up to and including the first solid one).
+        seen_lidar (np.ndarray): (X, Y, Z) bool, voxels entered by a beam of the scene's own
+            LiDAR sweep (Occ3D's ``mask_lidar``).
         cameras (list[Camera]): N cameras (calibration scaled to the image size).
         images (np.ndarray): (N, H, W, 3) uint8 RGB.
         depths (np.ndarray): (N, H, W) float32 rendered depth, 0 where a ray hit nothing.
         points (np.ndarray): (P, 5) nuScenes / (P, 4) KITTI float32 LiDAR points.
         lidar2ego (np.ndarray): (4, 4) lidar -> ego.
+        ego_pose (np.ndarray): (4, 4) the frame of the grid in that of the drive's first frame
+            (a translation along the street; the identity unless ``ego_s`` > 0).
         seed (int): base seed.
         index (int): scene index under that seed.
     """
@@ -49,11 +57,14 @@ class SyntheticScene:
     labels: np.ndarray
     clean_labels: np.ndarray
     seen: np.ndarray
+    seen_camera: np.ndarray
+    seen_lidar: np.ndarray
     cameras: List[Camera]
     images: np.ndarray
     depths: np.ndarray
     points: np.ndarray
     lidar2ego: np.ndarray
+    ego_pose: np.ndarray
     seed: int
     index: int
 
@@ -74,12 +85,17 @@ def hash_int(text: str) -> int:
 
 def street_primitives(rng: np.random.Generator,
                       profile: DatasetProfile,
-                      building_shell: float = BUILDING_SHELL) -> Tuple[List, StreetFrame]:
-    """All primitives of one street in paint order (ground first, people last), and its frame."""
+                      building_shell: float = BUILDING_SHELL,
+                      ego_path_length: float = 0.0) -> Tuple[List, StreetFrame]:
+    """All primitives of one street in paint order (ground first, people last), and its frame.
+
+    No object stands on the ego's footprint, nor ``ego_path_length`` m ahead of it (the path
+    of a drive, :class:`.objects.Placer`).
+    """
     frame = StreetFrame(profile.forward_yaw + rng.uniform(-0.15, 0.15), profile.ground_z)
     s_range = profile.street_s_range
     layout = sample_layout(rng, s_range)
-    placer = Placer()
+    placer = Placer(ego_path_length)
     prims = ground_primitives(layout, frame)
     prims += traffic_island(layout, frame, rng, s_range)
     buildings, gaps = building_primitives(layout, frame, rng, building_shell)
@@ -137,6 +153,51 @@ def scaled_profile(profile: DatasetProfile, range_scale: float) -> DatasetProfil
     return dataclasses.replace(profile, point_cloud_range=scaled, street_s_range=s_range)
 
 
+def sensor_rig(profile: DatasetProfile, img_size: Tuple[int,
+                                                        int]) -> Tuple[List[Camera], np.ndarray]:
+    """The profile's cameras (poses in ``profile.frame``) and its (4, 4) lidar2ego."""
+    if profile.rig == 'kitti':
+        return kitti_cameras(img_size), np.eye(4)
+    return nuscenes_cameras(img_size, profile.frame), nuscenes_lidar2ego()
+
+
+def observe(clean: np.ndarray, grid: GridSpec, profile: DatasetProfile, cameras: List[Camera],
+            lidar2ego: np.ndarray, num_azimuth: int, rng: np.random.Generator) -> Tuple:
+    """Render the cameras and spin the LiDAR in the world ``clean`` (labels without noise).
+
+    Returns:
+        tuple: images (N, H, W, 3) uint8, depths (N, H, W) float32, points (P, F) float32 in
+        the lidar frame, and the (X * Y * Z,) bool voxels entered by a camera ray and by a
+        LiDAR beam (every voxel up to and including the first solid one, :func:`cast_rays`).
+    """
+    seen_camera, seen_lidar = np.zeros(clean.size, bool), np.zeros(clean.size, bool)
+    images, depths, _ = render_cameras(clean, grid, [cam.lidar2img for cam in cameras],
+                                       cameras[0].img_size, profile.class_colors(), seen_camera)
+    lidar2scene = lidar2ego if profile.frame == 'ego' else None
+    points = simulate_lidar(
+        clean, grid, profile, num_azimuth, rng, seen_lidar, lidar2scene=lidar2scene)
+    return images, depths, points, seen_camera, seen_lidar
+
+
+def plan_street(rng: np.random.Generator, profile: DatasetProfile, building_shell: float,
+                ego_path_length: float, ego_s: float) -> Tuple[List, StreetFrame, np.ndarray]:
+    """The street's primitives as seen from the ego ``ego_s`` m along it, the street frame and
+    the (4, 4) pose of that ego in the frame of the first one (a translation along the street).
+    """
+    if not 0.0 <= ego_s <= ego_path_length:
+        raise ValueError(f'synthetic/world.py: need 0 <= ego_s <= ego_path_length, got {ego_s} '
+                         f'and {ego_path_length}')
+    if ego_path_length and profile.aggregate_sweeps:
+        raise ValueError('synthetic/world.py: a moving ego (ego_path_length > 0) needs a '
+                         'profile without aggregated sweeps')
+    prims, frame = street_primitives(rng, profile, building_shell, ego_path_length)
+    ego_pose = np.eye(4)
+    if ego_s:
+        ego_pose[:2, 3] = frame.xy(ego_s, 0.0)
+        prims = [translate(prim, -ego_pose[:3, 3]) for prim in prims]
+    return prims, frame, ego_pose
+
+
 def generate_scene(seed: int,
                    index: int = 0,
                    dataset: str = 'nuscenes',
@@ -145,13 +206,15 @@ def generate_scene(seed: int,
                    num_azimuth: int = 1024,
                    noise_fraction: float = 0.002,
                    range_scale: float = 1.0,
-                   building_shell: float = BUILDING_SHELL) -> SyntheticScene:
-    """Generate one scene.
+                   building_shell: float = BUILDING_SHELL,
+                   ego_path_length: float = 0.0,
+                   ego_s: float = 0.0) -> SyntheticScene:
+    """Generate one scene (one frame of a drive along the street when ``ego_s`` > 0).
 
     Args:
         seed (int): base seed; with ``index`` it fixes everything.
         index (int): scene index. Defaults to 0.
-        dataset (str): ``'nuscenes'`` or ``'kitti'``. Defaults to ``'nuscenes'``.
+        dataset (str): ``'nuscenes'``, ``'kitti'`` or ``'occ3d'``. Defaults to ``'nuscenes'``.
         grid_size (tuple[int, int, int], optional): (X, Y, Z). Defaults to the profile's.
         img_size (tuple[int, int], optional): (H, W). Defaults to the profile's.
         num_azimuth (int): LiDAR azimuth steps. Defaults to 1024.
@@ -161,6 +224,11 @@ def generate_scene(seed: int,
             along-street interval of the guaranteed objects (z stays). Defaults to 1.0.
         building_shell (float): wall and roof thickness (m) of the hollow buildings.
             Defaults to ``BUILDING_SHELL`` (0.5).
+        ego_path_length (float): metres of the ego's lane kept free of objects ahead of it, so
+            that the frames of one drive (same ``seed``, ``index`` and path length, different
+            ``ego_s``) see one world. Defaults to 0.
+        ego_s (float): where along that path the ego stands, 0..``ego_path_length``; the
+            scene's grid and sensors are the ego's there. Defaults to 0.
 
     Returns:
         SyntheticScene: the scene.
@@ -169,18 +237,13 @@ def generate_scene(seed: int,
     grid = GridSpec(profile.point_cloud_range, tuple(grid_size or profile.default_grid_size))
     img_size = tuple(img_size or profile.default_img_size)
     rng = np.random.default_rng([seed, index, hash_int(dataset)])
-    prims, frame = street_primitives(rng, profile, building_shell)
+    prims, frame, ego_pose = plan_street(rng, profile, building_shell, ego_path_length, ego_s)
     clean = voxelize(prims, grid, profile.kind_ids)
     labels = add_label_noise(clean, rng, noise_fraction)
-    if profile.name == 'nuscenes':
-        cameras, lidar2ego = nuscenes_cameras(img_size), nuscenes_lidar2ego()
-    else:
-        cameras, lidar2ego = kitti_cameras(img_size), np.eye(4)
-    seen = np.zeros(labels.size, bool)
-    colors = profile.class_colors()
-    images, depths, _ = render_cameras(clean, grid, [cam.lidar2img for cam in cameras], img_size,
-                                       colors, seen)
-    points = simulate_lidar(clean, grid, profile, num_azimuth, rng, seen)
+    cameras, lidar2ego = sensor_rig(profile, img_size)
+    images, depths, points, seen_camera, seen_lidar = observe(clean, grid, profile, cameras,
+                                                              lidar2ego, num_azimuth, rng)
+    seen = seen_camera | seen_lidar
     aggregate_seen(clean, grid, profile, frame, num_azimuth // 4, seen)
     if not solid_mask(clean).any():
         raise RuntimeError('synthetic/world.py: generated an empty scene')
@@ -190,10 +253,13 @@ def generate_scene(seed: int,
         labels=labels,
         clean_labels=clean,
         seen=seen.reshape(grid.shape),
+        seen_camera=seen_camera.reshape(grid.shape),
+        seen_lidar=seen_lidar.reshape(grid.shape),
         cameras=cameras,
         images=images,
         depths=depths,
         points=points,
         lidar2ego=lidar2ego,
+        ego_pose=ego_pose,
         seed=seed,
         index=index)

@@ -7,6 +7,12 @@ nuScenes-Occupancy, under one data root::
     samples/LIDAR_TOP/synthetic__LIDAR_TOP__{timestamp}.pcd.bin          float32 x y z i ring
     nuscenes_occ_infos_{split}.pkl    {'infos': [...], 'metadata': {'version': 'synthetic'}}
 
+Occ3D-nuScenes, under one data root (one drive of several frames per scene)::
+
+    gts/{scene_name}/{token}/labels.npz   semantics (Occ3D ids), mask_lidar, mask_camera
+    samples/CAM_*/..., samples/LIDAR_TOP/...   as above
+    occ_infos_temporal_{split}.pkl    {'infos': [...], 'metadata': {'version': 'synthetic'}}
+
 SemanticKITTI, under one data root::
 
     sequences/XX/calib.txt            P0..P3, Tr lines
@@ -27,12 +33,18 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from ..class_names import IGNORE_INDEX, KITTI_LEARNING_MAP_INV
+from ..class_names import (IGNORE_INDEX, KITTI_LEARNING_MAP_INV, OCC3D_TRAIN_CLASSES,
+                           train_ids_to_occ3d)
 from ..io import pack_bits, write_nuscenes_occupancy, write_semantickitti_prediction
+from ..occ3d_io import write_occ3d_labels
 from .calibration import kitti_projections
 from .world import SyntheticScene
 
 NUSCENES_INFO_NAME = 'nuscenes_occ_infos_{split}.pkl'
+# the Occ3D challenge's names: info pkls and the labels folder under the data root
+OCC3D_INFO_NAME = 'occ_infos_temporal_{split}.pkl'
+OCC3D_GTS = 'gts'
+OCC3D_TRAIN_OTHERS = OCC3D_TRAIN_CLASSES.index('others')  # 17
 # Label noise (255) is stored as raw 1 ("outlier"), which learning_map sends to 0 -> ignored.
 KITTI_GT_MAP_INV = {**KITTI_LEARNING_MAP_INV, IGNORE_INDEX: 1}
 
@@ -62,6 +74,29 @@ def write_points(path: str, points: np.ndarray) -> None:
     points.astype(np.float32).tofile(path)
 
 
+def _write_cameras(scene: SyntheticScene, data_root: str, token: str, timestamp: int, cam2lidar_of,
+                   cam2ego_of, ego_pose: Dict) -> Dict[str, Dict]:
+    """Write the scene's images; their mmdet3d 0.x camera infos (``cam2lidar_of(cam)`` and
+    ``cam2ego_of(cam)`` give each camera's (4, 4) poses), by camera name."""
+    cams = {}
+    for cam, image in zip(scene.cameras, scene.images):
+        data_path = osp.join('samples', cam.name, f'synthetic__{cam.name}__{timestamp}.jpg')
+        write_rgb(osp.join(data_root, data_path), image)
+        cam2lidar, cam2ego = cam2lidar_of(cam), cam2ego_of(cam)
+        cams[cam.name] = dict(
+            data_path=data_path,
+            type=cam.name,
+            sample_data_token=sub_token(token, cam.name),
+            timestamp=timestamp,
+            cam_intrinsic=cam.cam2img[:3, :3].copy(),
+            sensor2lidar_rotation=cam2lidar[:3, :3].copy(),
+            sensor2lidar_translation=cam2lidar[:3, 3].copy(),
+            sensor2ego_rotation=quaternion_wxyz(cam2ego),
+            sensor2ego_translation=cam2ego[:3, 3].tolist(),
+            **ego_pose)
+    return cams
+
+
 def write_nuscenes_scene(scene: SyntheticScene, data_root: str, timestamp: int) -> Dict:
     """Write one nuScenes-style sample (occupancy, images, LiDAR) and return its info.
 
@@ -85,22 +120,8 @@ def write_nuscenes_scene(scene: SyntheticScene, data_root: str, timestamp: int) 
     write_points(osp.join(data_root, lidar_path), scene.points)
     identity = dict(
         ego2global_translation=[0.0, 0.0, 0.0], ego2global_rotation=[1.0, 0.0, 0.0, 0.0])
-    cams = {}
-    for cam, image in zip(scene.cameras, scene.images):
-        data_path = osp.join('samples', cam.name, f'synthetic__{cam.name}__{timestamp}.jpg')
-        write_rgb(osp.join(data_root, data_path), image)
-        cam2ego = scene.lidar2ego @ cam.cam2lidar
-        cams[cam.name] = dict(
-            data_path=data_path,
-            type=cam.name,
-            sample_data_token=sub_token(token, cam.name),
-            timestamp=timestamp,
-            cam_intrinsic=cam.cam2img[:3, :3].copy(),
-            sensor2lidar_rotation=cam.cam2lidar[:3, :3].copy(),
-            sensor2lidar_translation=cam.cam2lidar[:3, 3].copy(),
-            sensor2ego_rotation=quaternion_wxyz(cam2ego),
-            sensor2ego_translation=cam2ego[:3, 3].tolist(),
-            **identity)
+    cams = _write_cameras(scene, data_root, token, timestamp, lambda cam: cam.cam2lidar,
+                          lambda cam: scene.lidar2ego @ cam.cam2lidar, identity)
     return dict(
         token=token,
         lidar_path=lidar_path,
@@ -112,6 +133,75 @@ def write_nuscenes_scene(scene: SyntheticScene, data_root: str, timestamp: int) 
         lidar2ego_translation=scene.lidar2ego[:3, 3].tolist(),
         lidar2ego_rotation=quaternion_wxyz(scene.lidar2ego),
         **identity)
+
+
+def occ3d_semantics(labels: np.ndarray) -> np.ndarray:
+    """(X, Y, Z) uint8 Occ3D ids of a scene's train-id labels; the label noise (255) becomes
+    Occ3D "others" (0), the catch-all class of odd voxels, since Occ3D has no ignore label."""
+    train_ids = np.where(labels == IGNORE_INDEX, OCC3D_TRAIN_OTHERS, labels).astype(np.uint8)
+    return train_ids_to_occ3d(train_ids)
+
+
+def write_occ3d_frame(scene: SyntheticScene, data_root: str, timestamp: int, scene_name: str,
+                      frame_index: int) -> Dict:
+    """Write one frame of an Occ3D scene (labels, images, LiDAR) and return its info.
+
+    ``mask_camera`` / ``mask_lidar`` are the voxels the scene's cameras / LiDAR entered
+    (:attr:`SyntheticScene.seen_camera`, ``seen_lidar``). The info follows the Occ3D
+    challenge's layout (REFERENCE section 10): the mmdet3d 0.x keys plus ``scene_name``,
+    ``frame_idx``, ``prev`` / ``next`` (left empty here, :func:`link_frames` fills them) and
+    ``occ_gt_path``; the ego pose is the frame's place along the drive.
+
+    Args:
+        scene (SyntheticScene): an ``'occ3d'`` scene.
+        data_root (str): output root; every path in the info is relative to it.
+        timestamp (int): microseconds, used in file names and the info.
+        scene_name (str): the drive's name, e.g. ``'scene-0000'``.
+        frame_index (int): the frame's index in the drive.
+
+    Returns:
+        dict: the info of the sample.
+    """
+    if scene.profile.name != 'occ3d':
+        raise ValueError(f'synthetic/writers.py: expected an occ3d scene, got '
+                         f'{scene.profile.name!r}')
+    token = sub_token(scene.token, f'frame{frame_index}')
+    occ_gt_path = osp.join(OCC3D_GTS, scene_name, token, 'labels.npz')
+    write_occ3d_labels(
+        osp.join(data_root, occ_gt_path), occ3d_semantics(scene.labels), scene.seen_lidar,
+        scene.seen_camera)
+    lidar_path = osp.join('samples', 'LIDAR_TOP', f'synthetic__LIDAR_TOP__{timestamp}.pcd.bin')
+    write_points(osp.join(data_root, lidar_path), scene.points)
+    pose = dict(
+        ego2global_translation=scene.ego_pose[:3, 3].tolist(),
+        ego2global_rotation=quaternion_wxyz(scene.ego_pose))
+    ego2lidar = np.linalg.inv(scene.lidar2ego)
+    cams = _write_cameras(scene, data_root, token, timestamp, lambda cam: ego2lidar @ cam.cam2lidar,
+                          lambda cam: cam.cam2lidar, pose)
+    return dict(
+        token=token,
+        lidar_path=lidar_path,
+        lidar_token=sub_token(token, 'LIDAR_TOP'),
+        scene_token=sub_token(scene.token, 'scene'),
+        scene_name=scene_name,
+        frame_idx=frame_index,
+        prev='',
+        next='',
+        timestamp=timestamp,
+        sweeps=[],
+        cams=cams,
+        lidar2ego_translation=scene.lidar2ego[:3, 3].tolist(),
+        lidar2ego_rotation=quaternion_wxyz(scene.lidar2ego),
+        occ_gt_path=occ_gt_path,
+        **pose)
+
+
+def link_frames(infos: List[Dict]) -> List[Dict]:
+    """Set ``prev`` / ``next`` of the consecutive frames of one scene to their neighbours'
+    tokens ('' at the ends), as nuScenes samples have them."""
+    for before, after in zip(infos[:-1], infos[1:]):
+        before['next'], after['prev'] = after['token'], before['token']
+    return infos
 
 
 def write_nuscenes_infos(path: str, infos: List[Dict], metadata: Dict) -> None:
