@@ -3,7 +3,7 @@
 Glossary: N cameras (6).
 """
 import os.path as osp
-from typing import Dict, Sequence
+from typing import Dict, List, Sequence, Tuple
 
 import numpy as np
 from mmdet3d.registry import DATASETS
@@ -97,20 +97,27 @@ class NuScenesOccDataset(BaseOccDataset):
                                 f'{where} sensor2lidar_translation', [(3, ), (3, 1)])
         return camera_matrices(intrinsic, rotation, translation)
 
-    def parse_data_info(self, info: Dict) -> Dict:
-        token = info.get('token', '?')
-        self._require(info, _SAMPLE_KEYS, f'token {token}')
+    def _cameras(self, info: Dict, token: str) -> Tuple[List[str], Dict[str, np.ndarray]]:
+        """The ``data_path`` of every camera of ``self.cameras`` (as the info holds it) and the
+        checked ``cam2img``, ``cam2lidar``, ``lidar2img`` (N, 4, 4) float64."""
         matrices = {key: [] for key in ('cam2img', 'cam2lidar', 'lidar2img')}
-        img_paths = []
+        data_paths = []
         for cam in self.cameras:
             if cam not in info['cams']:
                 raise ValueError(f'token {token} has no camera {cam}')
             cam_info = info['cams'][cam]
             self._require(cam_info, _CAMERA_KEYS, f'token {token} camera {cam}')
-            img_paths.append(osp.join(self.data_root, cam_info['data_path']))
+            data_paths.append(cam_info['data_path'])
             cam_matrices = self._camera(cam_info, f'token {token} camera {cam}')
             for key, value in cam_matrices.items():
                 matrices[key].append(value)
+        return data_paths, {key: np.stack(value) for key, value in matrices.items()}
+
+    def parse_data_info(self, info: Dict) -> Dict:
+        token = info.get('token', '?')
+        self._require(info, _SAMPLE_KEYS, f'token {token}')
+        data_paths, matrices = self._cameras(info, token)
+        img_paths = [osp.join(self.data_root, path) for path in data_paths]
         occ_path = None
         if self.with_occ:
             occ_path = osp.join(self.occ_root, f'scene_{info["scene_token"]}', 'occupancy',
@@ -123,6 +130,6 @@ class NuScenesOccDataset(BaseOccDataset):
             occ_path=occ_path,
             bda_matrix=np.eye(4, dtype=np.float32),
             **{
-                key: np.stack(value).astype(np.float32)
+                key: value.astype(np.float32)
                 for key, value in matrices.items()
             })

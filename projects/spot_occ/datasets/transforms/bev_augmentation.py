@@ -10,6 +10,8 @@ from mmdet3d.registry import TRANSFORMS
 
 from .geometry import flip_bda_matrix, flip_grid
 
+GRID_KEYS = ('gt_occ', 'gt_mask_camera', 'gt_mask_lidar')  # (X, Y, Z) grids that flip
+
 
 @TRANSFORMS.register_module()
 class BEVAugmentation(BaseTransform):
@@ -17,7 +19,9 @@ class BEVAugmentation(BaseTransform):
 
     The images, ``lidar2img`` and the LiDAR points stay in the original lidar frame; only the
     grid moves, and ``bda_matrix`` (4, 4) records how lidar coords map onto it. With all
-    ratios 0 the matrix stays the identity.
+    ratios 0 the matrix stays the identity. The Occ3D masks ``gt_mask_camera`` /
+    ``gt_mask_lidar`` flip with ``gt_occ``, and the ``ray_origins`` (K, 3), points of the grid
+    frame, go through the flip so that they stay where they were in the grid.
 
     Args:
         point_cloud_range (Sequence[float]): ``[x0, y0, z0, x1, y1, z1]`` of the grid.
@@ -42,8 +46,13 @@ class BEVAugmentation(BaseTransform):
         flips = [bool(np.random.rand() < ratio) for ratio in self.flip_ratios]
         flip_matrix = flip_bda_matrix(flips, self.point_cloud_range)
         results['bda_matrix'] = (flip_matrix @ results['bda_matrix']).astype(np.float32)
-        if 'gt_occ' in results:
-            results['gt_occ'] = flip_grid(results['gt_occ'], flips)
+        for key in GRID_KEYS:
+            if key in results:
+                results[key] = flip_grid(results[key], flips)
+        if 'ray_origins' in results and any(flips):
+            origins = np.asarray(results['ray_origins'], np.float64)  # (K, 3)
+            flipped = origins @ flip_matrix[:3, :3].T + flip_matrix[:3, 3]
+            results['ray_origins'] = flipped.astype(np.float32)
         return results
 
     def __repr__(self) -> str:

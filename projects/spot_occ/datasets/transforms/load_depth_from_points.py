@@ -18,8 +18,10 @@ class LoadDepthFromPoints(BaseTransform):
 
     The points are read in the original lidar frame and go through the original
     ``lidar2img`` and then ``img_aug_matrix``; ``bda_matrix`` plays no part, since depth along
-    a camera ray does not change when the grid is flipped. Nearest point wins per pixel; 0
-    where no point. Run it after :class:`ImageAugmentation`.
+    a camera ray does not change when the grid is flipped. Where the grid frame of the camera
+    matrices is not the LiDAR's (Occ3D: the ego frame), the sample holds ``lidar2grid`` (4, 4)
+    and the points go through it first. Nearest point wins per pixel; 0 where no point. Run it
+    after :class:`ImageAugmentation`.
 
     Args:
         num_features (int): float32 values per point in the ``.bin`` (nuScenes 5, KITTI 4).
@@ -41,6 +43,9 @@ class LoadDepthFromPoints(BaseTransform):
 
     def transform(self, results: Dict) -> Dict:
         points = load_points(results['lidar_path'], self.num_features)  # (P, F)
+        if 'lidar2grid' in results:
+            lidar2grid = np.asarray(results['lidar2grid'], np.float64)
+            points = points[:, :3] @ lidar2grid[:3, :3].T + lidar2grid[:3, 3]  # (P, 3)
         depth_maps = [
             depth_map_from_points(points, lidar2img, aug_matrix, image.shape[:2], self.min_depth,
                                   self.max_depth) for image, lidar2img, aug_matrix in

@@ -13,8 +13,9 @@ from mmdet3d.structures import Det3DDataSample
 REQUIRED_META_KEYS = ('cam2img', 'cam2lidar', 'lidar2img', 'img_aug_matrix', 'bda_matrix',
                       'sample_idx')
 EXTRA_META_KEYS = ('token', 'scene_token', 'lidar_token', 'frame_id', 'sequence', 'ori_shape',
-                   'img_paths', 'lidar_path', 'occ_path')
-_MATRIX_KEYS = ('cam2img', 'cam2lidar', 'lidar2img', 'img_aug_matrix', 'bda_matrix')
+                   'img_paths', 'lidar_path', 'occ_path', 'ray_origins')
+_FLOAT32_KEYS = ('cam2img', 'cam2lidar', 'lidar2img', 'img_aug_matrix', 'bda_matrix', 'ray_origins')
+_MASK_KEYS = ('gt_mask_camera', 'gt_mask_lidar')
 
 
 @TRANSFORMS.register_module()
@@ -23,9 +24,10 @@ class PackOccInputs(BaseTransform):
 
     Metainfo: the matrices of ``meta_keys`` as float32 numpy arrays (``cam2img``,
     ``cam2lidar``, ``lidar2img``, ``img_aug_matrix`` (N, 4, 4), ``bda_matrix`` (4, 4)),
-    ``img_shape`` ``(H, W)``, ``sample_idx``, plus each of ``extra_meta_keys`` the sample has.
-    Data fields, when loaded: ``gt_occ`` torch.uint8 (X, Y, Z) and ``gt_depth``
-    torch.float32 (N, H, W).
+    ``img_shape`` ``(H, W)``, ``sample_idx``, plus each of ``extra_meta_keys`` the sample has
+    (Occ3D: ``ray_origins`` (K, 3) float32, the RayIoU origins in metres of the grid frame).
+    Data fields, when loaded: ``gt_occ`` torch.uint8 (X, Y, Z), ``gt_depth`` torch.float32
+    (N, H, W) and, for Occ3D, ``gt_mask_camera`` / ``gt_mask_lidar`` torch.bool (X, Y, Z).
 
     Args:
         meta_keys (Sequence[str]): keys that must be present. Defaults to REQUIRED_META_KEYS.
@@ -51,7 +53,7 @@ class PackOccInputs(BaseTransform):
             raise KeyError(f'PackOccInputs: sample {results.get("sample_idx")} lacks {missing}')
         metainfo = {key: results[key] for key in self.meta_keys}
         metainfo.update({key: results[key] for key in self.extra_meta_keys if key in results})
-        for key in _MATRIX_KEYS:
+        for key in _FLOAT32_KEYS:
             if key in metainfo:
                 metainfo[key] = np.asarray(metainfo[key], dtype=np.float32)
         metainfo['img_shape'] = images.shape[1:3]
@@ -61,6 +63,10 @@ class PackOccInputs(BaseTransform):
                 np.ascontiguousarray(results['gt_occ'], dtype=np.uint8))
         if 'gt_depth' in results:
             data_sample.gt_depth = torch.from_numpy(results['gt_depth'].astype(np.float32))
+        for key in _MASK_KEYS:
+            if key in results:
+                data_sample.set_data(
+                    {key: torch.from_numpy(np.ascontiguousarray(results[key], dtype=bool))})
         img = torch.from_numpy(images).permute(0, 3, 1, 2).contiguous()  # (N, 3, H, W)
         return {'inputs': {'img': img}, 'data_samples': data_sample}
 
