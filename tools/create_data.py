@@ -7,6 +7,8 @@ Usage::
         [--split-file splits.json | --from-openoccupancy nuscenes_occ_infos_train.pkl]
     python tools/create_data.py semantickitti --root-path data/semantickitti \
         --out-dir data/semantickitti [--splits train val test]
+    python tools/create_data.py occ3d --root-path data/nuscenes --occ-path data/gts \
+        --out-dir data/nuscenes [--version v1.0-trainval] [--split-file splits.json]
 """
 import argparse
 import os.path as osp
@@ -17,7 +19,8 @@ if REPO_ROOT not in sys.path:  # `python tools/x.py` puts tools/, not the repo r
     sys.path.insert(0, REPO_ROOT)
 
 from projects.spot_occ.datasets.converters import (  # noqa: E402  isort: skip
-    convert_openoccupancy_infos, create_nuscenes_occ_infos, create_semantickitti_infos)
+    convert_openoccupancy_infos, create_nuscenes_occ_infos, create_occ3d_infos,
+    create_semantickitti_infos)
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -35,6 +38,12 @@ def parse_args(argv=None) -> argparse.Namespace:
         '--from-openoccupancy',
         metavar='PKL',
         help='convert an OpenOccupancy info pkl instead of reading json tables')
+    occ3d = commands.add_parser('occ3d', help='nuScenes + Occ3D-nuScenes (gts/ folder)')
+    occ3d.add_argument('--root-path', default='data/nuscenes')
+    occ3d.add_argument('--occ-path', default='data/gts', help='the Occ3D gts/ folder')
+    occ3d.add_argument('--out-dir', required=True)
+    occ3d.add_argument('--version', default='v1.0-trainval')
+    occ3d.add_argument('--split-file', help='json {split: [scene names]}')
     kitti = commands.add_parser('semantickitti', help='SemanticKITTI SSC')
     kitti.add_argument('--root-path', default='data/semantickitti')
     kitti.add_argument('--out-dir', required=True)
@@ -46,6 +55,9 @@ def main(argv=None) -> None:
     args = parse_args(argv)
     if args.dataset == 'semantickitti':
         create_semantickitti_infos(args.root_path, args.out_dir, args.splits)
+    elif args.dataset == 'occ3d':
+        create_occ3d_infos(args.root_path, args.occ_path, args.out_dir, args.version,
+                           args.split_file)
     elif args.from_openoccupancy:
         convert_openoccupancy_infos(args.from_openoccupancy, args.occ_path, args.out_dir)
     else:

@@ -7,7 +7,8 @@ import mmengine
 import numpy as np
 import pytest
 
-from projects.spot_occ.datasets import NuScenesOccDataset, SemanticKittiOccDataset
+from projects.spot_occ.datasets import (NuScenesOccDataset, Occ3DNuScenesDataset,
+                                        SemanticKittiOccDataset, write_occ3d_labels)
 from projects.spot_occ.datasets.class_names import NUSCENES_CAMERAS
 from projects.spot_occ.datasets.converters.nuscenes_occ_converter import (quaternion_to_matrix,
                                                                           relative_to_root)
@@ -22,7 +23,7 @@ def test_quaternion_to_matrix():
         quaternion_to_matrix(QUAT_Z90), [[0, -1, 0], [1, 0, 0], [0, 0, 1]], atol=1e-12)
 
 
-def _tables(root, version):
+def _tables(root, version, num_samples=2):
     channels = ('LIDAR_TOP', ) + NUSCENES_CAMERAS
     sensors = [
         dict(token=f's_{ch}', channel=ch, modality='lidar' if ch == 'LIDAR_TOP' else 'camera')
@@ -45,7 +46,7 @@ def _tables(root, version):
             camera_intrinsic=[[100, 0, 50], [0, 100, 40], [0, 0, 1]]) for ch in channels[1:]
     ]
     samples, sample_data, poses = [], [], []
-    for index in range(2):
+    for index in range(num_samples):
         samples.append(
             dict(token=f'sample{index}', timestamp=index, scene_token='scene0', prev='', next=''))
         for ch in channels:
@@ -182,3 +183,67 @@ def test_semantickitti_infos(tmp_path):
             scanned.get_data_info(i)['lidar2img'])
     with pytest.raises(FileNotFoundError, match='sequences/11'):
         main(['semantickitti', '--root-path', root, '--out-dir', out, '--splits', 'test'])
+
+
+def _edit_table(root, version, name, edit):
+    path = osp.join(root, version, f'{name}.json')
+    with open(path) as file:
+        rows = json.load(file)
+    for row in rows:
+        edit(row)
+    with open(path, 'w') as file:
+        json.dump(rows, file)
+
+
+def test_occ3d_from_json_tables(tmp_path, capsys):
+    root, gts, out = str(tmp_path / 'nus'), str(tmp_path / 'gts'), str(tmp_path / 'out')
+    _tables(root, 'v1.0-mini', num_samples=3)
+
+    def drive(row):  # the second key frame's ego stands 30 m on, facing +y
+        if row['token'] == 'pose_sd_1_LIDAR_TOP':
+            row.update(translation=[30., 0., 0.], rotation=QUAT_Z90)
+
+    _edit_table(root, 'v1.0-mini', 'ego_pose', drive)
+    samples_json = osp.join(root, 'v1.0-mini', 'sample.json')
+    with open(samples_json) as file:
+        samples = json.load(file)
+    with open(samples_json, 'w') as file:  # out of time order: the converter sorts
+        json.dump(samples[::-1], file)
+    grid = np.full((4, 4, 2), 17, np.uint8)
+    for token in ('sample0', 'sample1'):  # sample2 has no labels
+        write_occ3d_labels(
+            osp.join(gts, 'scene-0001', token, 'labels.npz'), grid, grid < 17, grid == 17)
+    split_file = str(tmp_path / 'splits.json')
+    with open(split_file, 'w') as file:
+        json.dump(dict(train=['scene-0001'], val=[]), file)
+    main([
+        'occ3d', '--root-path', root, '--occ-path', gts, '--out-dir', out, '--version', 'v1.0-mini',
+        '--split-file', split_file
+    ])
+    assert 'dropped 1 samples without an Occ3D labels.npz' in capsys.readouterr().out
+    train = mmengine.load(osp.join(out, 'occ_infos_temporal_train.pkl'))
+    assert len(mmengine.load(osp.join(out, 'occ_infos_temporal_val.pkl'))['infos']) == 0
+    assert train['metainfo'] == dict(version='v1.0-mini', dataset='occ3d-nuscenes', split='train')
+    first, second = train['infos']
+    assert [first['token'], second['token']] == ['sample0', 'sample1']
+    assert [first['frame_idx'], second['frame_idx']] == [0, 1]
+    assert first['occ_gt_path'] == 'gts/scene-0001/sample0/labels.npz'
+    assert first['scene_name'] == 'scene-0001' and 'prev' in first and 'next' in first
+    assert first['lidar2ego_translation'] == [0., 0., 1.8]
+    assert second['ego2global_translation'] == [30., 0., 0.]
+    dataset = Occ3DNuScenesDataset(
+        ann_file=osp.join(out, 'occ_infos_temporal_train.pkl'), data_root=root, occ_root=gts)
+    info = dataset.get_data_info(0)
+    assert info['occ_path'] == osp.join(gts, 'scene-0001', 'sample0', 'labels.npz')
+    assert info['img_paths'][0] == osp.join(root, 'samples/CAM_FRONT/0.x')
+    # CAM_BACK in the ego frame: its mount (1, 2, 1.5) plus its ego's 1 m lead over the lidar's
+    np.testing.assert_allclose(info['cam2lidar'][3][:3, 3], [2., 2., 1.5], atol=1e-6)
+    # each key frame's LiDAR seen from the other: 30 m on along x; the second ego faces global
+    # +y, so the first LiDAR (30 m along global -x) is on its left, at +y
+    np.testing.assert_allclose(info['ray_origins'], [[0., 0., 1.8], [30., 0., 1.8]], atol=1e-5)
+    np.testing.assert_allclose(
+        dataset.get_data_info(1)['ray_origins'], [[0., 30., 1.8], [0., 0., 1.8]], atol=1e-5)
+    main([
+        'occ3d', '--root-path', root, '--occ-path', gts, '--out-dir', out, '--version', 'v1.0-mini'
+    ])
+    assert len(mmengine.load(osp.join(out, 'occ_infos_temporal_v1.0-mini.pkl'))['infos']) == 2

@@ -168,18 +168,34 @@ def create_nuscenes_occ_infos(root_path: str,
     print(f'dropped {num_without_occ} samples without an occupancy file')
     infos.sort(key=lambda info: (info['scene_name'], info['timestamp']))
     metainfo = dict(version=version, dataset='nuscenes-occupancy')
+    return dump_splits(infos, osp.join(out_dir, 'nuscenes_occ_infos_{split}.pkl'), metainfo,
+                       version, split_file)
+
+
+def dump_splits(infos: List[Dict], path_pattern: str, metainfo: Dict, version: str,
+                split_file: Optional[str]) -> Dict[str, str]:
+    """Write ``infos`` into one pkl per split of ``split_file`` (by ``scene_name``), or all
+    into one pkl named after ``version`` when it is None.
+
+    Args:
+        infos (list[dict]): the sample infos, each with ``scene_name``.
+        path_pattern (str): output path with a ``{split}`` field.
+        metainfo (dict): written beside the infos (plus ``split``).
+        version (str): the table folder, the name of the all-samples pkl.
+        split_file (str, optional): json ``{split: [scene names]}``.
+
+    Returns:
+        dict[str, str]: split (or version) -> written pkl path.
+    """
     if split_file is None:
-        return {
-            version: _dump(infos, osp.join(out_dir, f'nuscenes_occ_infos_{version}.pkl'), metainfo)
-        }
+        return {version: _dump(infos, path_pattern.format(split=version), metainfo)}
     with open(split_file) as file:
         splits = json.load(file)
     written = {}
     for split, scene_names in splits.items():
         names = set(scene_names)
         written[split] = _dump([info for info in infos if info['scene_name'] in names],
-                               osp.join(out_dir, f'nuscenes_occ_infos_{split}.pkl'),
-                               dict(metainfo, split=split))
+                               path_pattern.format(split=split), dict(metainfo, split=split))
     return written
 
 
