@@ -2,7 +2,7 @@
 (where a damage is undetectable, said so below) a documented result; never a silent success or a
 raw numpy / OpenCV / pickle exception.
 
-The files are the synthetic world's (``tools/make_demo_data.py``, both layouts) and the real
+The files are the synthetic world's (``tools/make_demo_data.py``, all three layouts) and the real
 samples in ``tests/data/real_samples``. Each is damaged six ways: emptied, cut to one byte, cut
 to half, its last byte removed, replaced by random bytes of the same length, and rewritten with
 the wrong dtype (per format, see ``_wrong_dtype``).
@@ -18,7 +18,8 @@ import cv2
 import numpy as np
 import pytest
 
-from projects.spot_occ.datasets import NuScenesOccDataset, SemanticKittiOccDataset
+from projects.spot_occ.datasets import (NuScenesOccDataset, Occ3DNuScenesDataset,
+                                        SemanticKittiOccDataset, load_occ3d_labels)
 from projects.spot_occ.datasets.base_occ_dataset import load_info_file
 from projects.spot_occ.datasets.converters import create_semantickitti_infos
 from projects.spot_occ.datasets.image_io import load_image
@@ -35,13 +36,15 @@ DAMAGES = ('empty', 'one_byte', 'half', 'minus_last', 'random', 'wrong_dtype')
 
 @pytest.fixture(scope='module')
 def world(tmp_path_factory):
-    """Root of a one-scene synthetic world in both layouts, with a SemanticKITTI val info pkl."""
+    """Root of a one-scene synthetic world in the three layouts (Occ3D: drives of two frames),
+    with a SemanticKITTI val info pkl."""
     out = str(tmp_path_factory.mktemp('world'))
     with contextlib.redirect_stdout(io.StringIO()):
-        make_demo_data.main([
-            '--out', out, '--num-train', '1', '--num-val', '1', '--grid', *map(str, GRID),
-            '--img-size', '32', '96', '--azimuth', '128', '--format', 'both'
-        ])
+        for layouts in (['--format', 'both'], ['--format', 'occ3d', '--occ3d-frames', '2']):
+            make_demo_data.main([
+                '--out', out, '--num-train', '1', '--num-val', '1', '--grid', *map(str, GRID),
+                '--img-size', '32', '96', '--azimuth', '128', *layouts
+            ])
         create_semantickitti_infos(osp.join(out, 'kitti'), osp.join(out, 'kitti'), ['val'])
     return out
 
@@ -50,6 +53,12 @@ def _nus_dataset(path, world):
     root = osp.join(world, 'nuscenes')
     dataset = NuScenesOccDataset(
         ann_file=path, data_root=root, occ_root=osp.join(root, 'nuScenes-Occupancy'))
+    return [dataset.get_data_info(i) for i in range(len(dataset))]
+
+
+def _occ3d_dataset(path, world):
+    root = osp.join(world, 'occ3d')
+    dataset = Occ3DNuScenesDataset(ann_file=path, data_root=root, occ_root=osp.join(root, 'gts'))
     return [dataset.get_data_info(i) for i in range(len(dataset))]
 
 
@@ -83,6 +92,8 @@ CASES = {
                     lambda p, w: load_semantickitti_voxels(p, grid_size=GRID)),
     'kitti_invalid': (WORLD, f'{KITTI_SEQ}/voxels/*.invalid', _invalid_mask),
     'kitti_calib': (WORLD, f'{KITTI_SEQ}/calib.txt', lambda p, w: read_kitti_calib(p)),
+    'occ3d_labels': (WORLD, 'occ3d/gts/**/labels.npz', lambda p, w: load_occ3d_labels(p, GRID)),
+    'occ3d_info_pkl': (WORLD, 'occ3d/occ_infos_temporal_val.pkl', _occ3d_dataset),
     'nuscenes_info_pkl': (WORLD, 'nuscenes/nuscenes_occ_infos_val.pkl', _nus_dataset),
     'kitti_info_pkl': (WORLD, 'kitti/semantickitti_infos_val.pkl', _kitti_dataset),
     'real_v2_info_pkl_cameras':
@@ -129,6 +140,15 @@ def _wrong_dtype(case, path, data):
         return np.unpackbits(np.fromfile(path, np.uint8)).tobytes()
     if case == 'kitti_calib':  # binary float64 matrices instead of text
         return np.stack(list(read_kitti_calib(path).values())).tobytes()
+    if case == 'occ3d_labels':  # the three arrays as int64 (and bool masks) instead of uint8
+        with np.load(path) as archive:
+            arrays = dict(
+                semantics=archive['semantics'].astype(np.int64),
+                mask_lidar=archive['mask_lidar'].astype(bool),
+                mask_camera=archive['mask_camera'].astype(bool))
+        buffer = io.BytesIO()
+        np.savez_compressed(buffer, **arrays)
+        return buffer.getvalue()
     return _infos_of_wrong_type(data)
 
 
