@@ -1,7 +1,8 @@
 # Two commands set everything up on a fresh machine:
 #   make test   create .venv when missing, install in the right order, run the test suite
 #   make demo   the end-to-end job on the embedded synthetic data (nuScenes layout;
-#               make demo DATASET=kitti: the SemanticKITTI layout and its demo config)
+#               make demo DATASET=kitti: the SemanticKITTI layout and its demo config;
+#               make demo DATASET=occ3d: the Occ3D-nuScenes layout, work_dirs/demo_occ3d)
 # A second run with nothing changed installs nothing (the stamp file below).
 
 PYTHON ?= python3
@@ -13,6 +14,7 @@ TORCH_SPEC ?= torch==2.13.0
 # mmcv compiles its ops with this many parallel jobs
 MAX_JOBS ?= $(shell nproc)
 # make demo DATASET=kitti: configs/spot_occ_kitti_demo.py into work_dirs/demo_kitti
+# make demo DATASET=occ3d: configs/spot_occ_occ3d_demo.py into work_dirs/demo_occ3d
 DATASET ?= nuscenes
 
 .PHONY: install test demo lint format clean-venv

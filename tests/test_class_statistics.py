@@ -67,3 +67,24 @@ def test_nusc_ce_weights_do_not_follow_from_its_counts():
         assert counts[index('barrier')] < counts[index(weighs_less)]
     assert released[index('manmade')] < released[index('vegetation')]
     assert counts[index('manmade')] < counts[index('vegetation')]
+
+
+def test_occ3d_demo_ce_weights_follow_from_its_counts():
+    """As for KITTI: ln(n_0) / ln(n_c) of the demo's Occ3D counts (tools/class_frequencies.py)."""
+    cfg = load('spot_occ_occ3d_demo.py')
+    criterion = cfg.model.occ_head.criterion
+    assert len(criterion.class_frequencies) == cfg.num_classes == 18
+    weights = ce_class_weights(criterion.class_frequencies)
+    np.testing.assert_array_equal(np.round(weights, 4), cfg.class_weight[:-1])
+    assert criterion.loss_cls.class_weight == cfg.class_weight
+
+
+def test_occ3d_paper_config_keeps_the_released_weights_of_the_nuscenes_classes():
+    """What its comment says: empty and the 16 classes as released for nuScenes-Occupancy,
+    1.0 for "others", 0.1 for no object, and no counts (uniform point sampling)."""
+    cfg, nusc = load('spot_occ_occ3d.py'), load('spot_occ_nusc.py')
+    weights = cfg.model.occ_head.criterion.loss_cls.class_weight
+    assert len(weights) == cfg.num_classes + 1 == 19
+    assert weights[:17] == nusc.class_weight[:17] and weights[17:] == [1.0, 0.1]
+    assert cfg.class_names[:17] == nusc.class_names and cfg.class_names[17] == 'others'
+    assert cfg.model.occ_head.criterion.get('class_frequencies') is None

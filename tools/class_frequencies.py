@@ -4,9 +4,10 @@
         [--out PATH.json] [--cfg-options key=value ...]
 
 Only the GT is read: the split's dataset is built with its pipeline cut down to the
-``LoadOccupancyGT`` step (``gt_grids`` of tools/trivial_baselines.py), so no image or LiDAR file
-is opened and the grids are the ones training sees (BEVAugmentation's flips, left out, do not
-change counts). ``--max-samples N`` counts the first N samples only.
+``LoadOccupancyGT`` (or ``LoadOcc3DOccupancy``) step (``gt_grids`` of tools/trivial_baselines.py),
+so no image or LiDAR file is opened and the grids are the ones training sees (BEVAugmentation's
+flips, left out, do not change counts; with Occ3D's ``train_mask='camera'`` the voxels outside
+the camera mask are the ignored ones). ``--max-samples N`` counts the first N samples only.
 
 Per class c = 0..K-1 (K = ``len(cfg.class_names)``, empty included) the table shows:
 

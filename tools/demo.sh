@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
-# make demo [DATASET=nuscenes|kitti]: synthetic world -> train the tiny CPU config ->
+# make demo [DATASET=nuscenes|kitti|occ3d]: synthetic world -> train the tiny CPU config ->
 # tools/test.py on held-out scenes, with the cameras and without them (--no-cameras) -> trivial
 # baselines -> pictures -> summary table. Everything lands under work_dirs/demo/ (nuScenes
-# layout, configs/spot_occ_demo.py) or work_dirs/demo_kitti/ (SemanticKITTI layout,
-# configs/spot_occ_kitti_demo.py). DEMO_DATA_ARGS and DEMO_TRAIN_ARGS override the arguments of
+# layout, configs/spot_occ_demo.py), work_dirs/demo_kitti/ (SemanticKITTI layout,
+# configs/spot_occ_kitti_demo.py) or work_dirs/demo_occ3d/ (Occ3D-nuScenes layout,
+# configs/spot_occ_occ3d_demo.py). DEMO_DATA_ARGS and DEMO_TRAIN_ARGS override the arguments of
 # tools/make_demo_data.py and tools/train.py.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -12,14 +13,22 @@ DATASET=${DATASET:-nuscenes}
 case "$DATASET" in
     nuscenes) CONFIG=configs/spot_occ_demo.py WORK=work_dirs/demo CLASSES="manmade car" ;;
     kitti) CONFIG=configs/spot_occ_kitti_demo.py WORK=work_dirs/demo_kitti CLASSES="building car" ;;
-    *) echo "tools/demo.sh: DATASET must be nuscenes or kitti, got '$DATASET'" >&2; exit 2 ;;
+    occ3d) CONFIG=configs/spot_occ_occ3d_demo.py WORK=work_dirs/demo_occ3d CLASSES="manmade car" ;;
+    *) echo "tools/demo.sh: DATASET must be nuscenes, kitti or occ3d, got '$DATASET'" >&2; exit 2 ;;
 esac
 DATA=data/demo
 START=$(date +%s)
 mkdir -p "$WORK"
 
-echo "== 1/6 synthetic driving world -> $DATA (nuScenes-Occupancy and SemanticKITTI layouts)"
-DATA_ARGS="--num-train 40 --num-val 4 --nuscenes-range-scale 0.5 --building-shell 1.0"
+if [ "$DATASET" = occ3d ]; then
+    # 10 drives of 4 frames (40 training frames) and one held-out drive, +-20 m at 0.4 m
+    LAYOUTS="Occ3D-nuScenes layout"
+    DATA_ARGS="--format occ3d --num-train 10 --num-val 1 --occ3d-range-scale 0.5 --grid 100 100 16 --building-shell 1.0"
+else
+    LAYOUTS="nuScenes-Occupancy and SemanticKITTI layouts"
+    DATA_ARGS="--num-train 40 --num-val 4 --nuscenes-range-scale 0.5 --building-shell 1.0"
+fi
+echo "== 1/6 synthetic driving world -> $DATA ($LAYOUTS)"
 "$PY" tools/make_demo_data.py --out "$DATA" ${DEMO_DATA_ARGS:-$DATA_ARGS}
 
 echo "== 2/6 training $CONFIG on CPU"

@@ -24,16 +24,19 @@ METRIC_TYPES = ('OccupancyMetric', 'mmdet3d.OccupancyMetric')
 
 
 def gt_dataset(dataset_cfg):
-    """The dataset of ``dataset_cfg`` with its pipeline cut down to the LoadOccupancyGT step."""
+    """The dataset of ``dataset_cfg`` with its pipeline cut down to its GT step
+    (``LoadOccupancyGT`` or ``LoadOcc3DOccupancy``, ``transforms.GT_LOADERS``)."""
     from mmdet3d.registry import DATASETS
-    steps = [step for step in dataset_cfg['pipeline'] if step['type'] == 'LoadOccupancyGT']
+
+    from projects.spot_occ.datasets.transforms import GT_LOADERS
+    steps = [step for step in dataset_cfg['pipeline'] if step['type'] in GT_LOADERS]
     if not steps:
-        raise ValueError('the dataset pipeline has no LoadOccupancyGT step')
+        raise ValueError(f'the dataset pipeline has none of the GT steps {GT_LOADERS}')
     return DATASETS.build(dict(dataset_cfg, pipeline=steps, test_mode=True))
 
 
 def gt_grids(dataset_cfg) -> Iterator[np.ndarray]:
-    """Yield the uint8 GT grids of a dataset config, loaded by its LoadOccupancyGT step."""
+    """Yield the uint8 GT grids of a dataset config, loaded by its GT step."""
     dataset = gt_dataset(dataset_cfg)
     for index in range(len(dataset)):
         yield np.asarray(dataset[index]['gt_occ'], dtype=np.uint8)

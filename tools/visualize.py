@@ -49,7 +49,8 @@ NUSCENES_COLOURS: Dict[str, Tuple[int, int, int]] = {
     'sidewalk': (75, 0, 75),
     'terrain': (112, 180, 60),
     'manmade': (222, 184, 135),
-    'vegetation': (0, 175, 0)
+    'vegetation': (0, 175, 0),
+    'others': (0, 0, 0)  # Occ3D-nuScenes only (train id 17)
 }
 KITTI_COLOURS: Dict[str, Tuple[int, int, int]] = {
     'empty': (255, 255, 255),
@@ -76,7 +77,8 @@ KITTI_COLOURS: Dict[str, Tuple[int, int, int]] = {
 
 
 def palette_for(class_names: Sequence[str]) -> np.ndarray:
-    """(C, 3) uint8 palette of a class list (index 0 = empty): nuScenes or SemanticKITTI.
+    """(C, 3) uint8 palette of a class list (index 0 = empty): nuScenes (nuScenes-Occupancy or
+    Occ3D) or SemanticKITTI.
 
     Args:
         class_names (Sequence[str]): all C names; every one must be in one of the two tables.

@@ -10,6 +10,7 @@ from projects.spot_occ.datasets import class_names, transforms
 CONFIGS = {
     'configs/_base_/datasets/nus_occ.py': (class_names.NUSCENES_OCC_CLASSES, 6),
     'configs/_base_/datasets/kitti_occ.py': (class_names.KITTI_OCC_CLASSES, 1),
+    'configs/_base_/datasets/occ3d_nus.py': (class_names.OCC3D_TRAIN_CLASSES, 6),
 }
 
 
@@ -46,3 +47,13 @@ def test_datasets_build_from_config(path):
             dataset_cfg = dict(cfg[loader].dataset, lazy_init=True)
             dataset = DATASETS.build(dataset_cfg)
             assert len(dataset.pipeline.transforms) == len(dataset_cfg['pipeline'])
+
+
+def test_occ3d_pipelines_train_with_the_camera_mask_and_test_without():
+    cfg = Config.fromfile('configs/_base_/datasets/occ3d_nus.py')
+    train = {step['type']: step for step in cfg.train_pipeline}
+    test = {step['type']: step for step in cfg.test_pipeline}
+    assert cfg.train_mask == 'camera' and train['LoadOcc3DOccupancy']['train_mask'] == 'camera'
+    assert test['LoadOcc3DOccupancy']['train_mask'] == 'none'  # the metric masks by itself
+    assert cfg.occ_size == [200, 200, 16] and cfg.point_cloud_range[2::3] == [-1.0, 5.4]
+    assert cfg.train_dataloader.dataset.ann_file == 'occ_infos_temporal_train.pkl'

@@ -17,10 +17,12 @@ from projects.spot_occ.datasets import (OCC3D_TRAIN_CLASSES, CorruptFileError, L
                                         occ3d_to_train_ids)
 from projects.spot_occ.datasets.occ3d_nuscenes_dataset import ray_origins
 from projects.spot_occ.datasets.transforms import ImageAugmentation
+from tests.conftest import REPO_ROOT
 from tools import make_demo_data
 
-GRID = (50, 50, 16)  # +-20 m at 0.8 x 0.8 x 0.4 m
+GRID = (100, 100, 16)  # +-20 m at 0.4 m, the demo config's grid
 FRAMES = 3
+DEMO_CONFIG = osp.join(REPO_ROOT, 'configs', 'spot_occ_occ3d_demo.py')
 
 
 def _poses(xs, yaw=0.0):
@@ -163,9 +165,6 @@ def test_train_mask_is_logged_at_build_time(world):
     with _logged() as records:
         _dataset(world, train_mask='none')
     assert any("train_mask='none': every GT voxel is supervised" in r for r in records)
-    with _logged(logging.WARNING) as warnings:
-        _dataset(world, train_mask='camera', ann_file='occ_infos_temporal_val.pkl', test_mode=True)
-    assert len(warnings) == 1 and "use train_mask='none'" in warnings[0]
     none = _dataset(world, train_mask='none', ann_file='occ_infos_temporal_val.pkl')
     assert not (none[0]['data_samples'].gt_occ == 255).any()
 
@@ -211,3 +210,25 @@ def test_bad_infos_name_the_file_and_the_sample(world, tmp_path, edit, message):
     with pytest.raises(CorruptFileError, match=message) as err:
         _dataset(world, ann_file=path)
     assert str(err.value).startswith(f'{path}: sample 0')
+
+
+def test_the_demo_config_builds_the_dataset_on_the_synthetic_world(world):
+    from mmdet3d.registry import DATASETS
+    from mmengine.config import Config
+    from mmengine.registry import DefaultScope
+    cfg = Config.fromfile(DEMO_CONFIG)
+    with DefaultScope.overwrite_default_scope('mmdet3d'):
+        for loader in ('train_dataloader', 'val_dataloader'):
+            dataset = DATASETS.build(
+                dict(cfg[loader].dataset, data_root=world, occ_root=osp.join(world, 'gts')))
+            sample = dataset[0]['data_samples']
+            assert dataset.metainfo['classes'] == tuple(cfg.class_names)
+            assert sample.gt_occ.shape == tuple(cfg.occ_size) and sample.gt_occ.dtype == torch.uint8
+            assert sample.gt_mask_camera.dtype == torch.bool
+            assert sample.gt_mask_lidar.shape == tuple(cfg.occ_size)
+            assert dataset[0]['inputs']['img'].shape == (6, 3, *cfg.input_size)
+            origins = sample.ray_origins
+            assert origins.dtype == np.float32 and 1 <= len(origins) <= 8
+            assert np.abs(origins[:, :2]).max() < 39.0
+            masked = (sample.gt_occ == 255).any()
+            assert masked if loader == 'train_dataloader' else not masked

@@ -14,7 +14,8 @@ from mmengine.config import Config
 
 REPO_ROOT = osp.dirname(osp.dirname(osp.dirname(osp.abspath(__file__))))
 CONFIGS = sorted(glob.glob(osp.join(REPO_ROOT, 'configs', '*.py')))
-POINT_FEATURES = dict(NuScenesOccDataset=5, SemanticKittiOccDataset=4)
+POINT_FEATURES = dict(NuScenesOccDataset=5, SemanticKittiOccDataset=4, Occ3DNuScenesDataset=5)
+GT_STEPS = ('LoadOccupancyGT', 'LoadOcc3DOccupancy')  # projects.spot_occ...transforms.GT_LOADERS
 LOADERS = ('train_dataloader', 'val_dataloader', 'test_dataloader')
 
 
@@ -33,7 +34,8 @@ def test_pipeline_and_model_share_conventions(path):
         steps = pipeline_steps(cfg, loader)
         dataset_type = cfg[loader].dataset.type
         assert tuple(steps['ImageAugmentation']['final_size']) == tuple(view.image_size)
-        assert list(steps['LoadOccupancyGT']['grid_size']) == list(cfg.occ_size)
+        (gt_step, ) = [steps[name] for name in GT_STEPS if name in steps]
+        assert list(gt_step['grid_size']) == list(cfg.occ_size)
         assert steps['LoadMultiViewImages']['num_cameras'] == cfg.num_cameras
         if 'BEVAugmentation' in steps:
             np.testing.assert_allclose(steps['BEVAugmentation']['point_cloud_range'], pcr)

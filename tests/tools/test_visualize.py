@@ -67,8 +67,10 @@ def test_downsample_grid_takes_majority_of_occupied_voxels():
 
 
 def test_palettes_cover_both_datasets():
-    from projects.spot_occ.datasets.class_names import KITTI_OCC_CLASSES, NUSCENES_OCC_CLASSES
+    from projects.spot_occ.datasets.class_names import (KITTI_OCC_CLASSES, NUSCENES_OCC_CLASSES,
+                                                        OCC3D_TRAIN_CLASSES)
     assert palette_for(NUSCENES_OCC_CLASSES).shape == (17, 3)
+    assert palette_for(OCC3D_TRAIN_CLASSES).shape == (18, 3)
     kitti = palette_for(KITTI_OCC_CLASSES)
     assert kitti.shape == (20, 3)
     assert tuple(kitti[1]) == KITTI_COLOURS['car'] != NUSCENES_COLOURS['car']

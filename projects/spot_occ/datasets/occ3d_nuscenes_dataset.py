@@ -3,7 +3,6 @@ section 10), and the RayIoU ray origins of every sample.
 
 Glossary: N cameras (6), T frames of one scene, K ray origins of one sample.
 """
-import logging
 import os.path as osp
 from collections import defaultdict
 from pathlib import PurePath
@@ -162,12 +161,6 @@ class Occ3DNuScenesDataset(NuScenesOccDataset):
             f'{type(self).__name__} ({self.ann_file}, test_mode={self.test_mode}): '
             f'{what or "no LoadOcc3DOccupancy in the pipeline, no GT"}',
             logger='current')
-        if self.test_mode and any(mask != 'none' for mask in masks):
-            print_log(
-                f'{type(self).__name__}: a test-mode pipeline with train_mask={masks[0]!r} hides '
-                f'GT from the metric (its RayIoU takes no camera mask); use train_mask=\'none\'',
-                logger='current',
-                level=logging.WARNING)
 
     def load_data_list(self) -> List[dict]:
         data_list = super().load_data_list()
