@@ -141,8 +141,8 @@ def add_label_noise(labels: np.ndarray, rng: np.random.Generator, fraction: floa
 
 
 def scaled_profile(profile: DatasetProfile, range_scale: float) -> DatasetProfile:
-    """``profile`` with its x / y range and street interval scaled about the LiDAR by
-    ``range_scale`` (> 0)."""
+    """``profile`` with its x / y range and street interval scaled about the origin of its frame
+    (the LiDAR; the ego for Occ3D) by ``range_scale`` (> 0)."""
     if not range_scale > 0:
         raise ValueError(f'synthetic/world.py: range_scale must be > 0, got {range_scale}')
     if range_scale == 1.0:
