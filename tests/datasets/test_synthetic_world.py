@@ -54,7 +54,7 @@ def default_grid(dataset, seed):
     return profile, voxelize(prims, grid, profile.kind_ids)
 
 
-@pytest.mark.parametrize('dataset', ['nuscenes', 'kitti'])
+@pytest.mark.parametrize('dataset', ['nuscenes', 'kitti', 'occ3d'])
 def test_determinism(dataset):
     first, again = (generate_scene(7, 2, dataset, **TINY) for _ in range(2))
     other = generate_scene(8, 2, dataset, **TINY)
