@@ -81,3 +81,6 @@ val_dataloader = dict(
     persistent_workers=False,
     dataset=dict(data_root=data_root, occ_root=occ_root, pipeline=test_pipeline))
 test_dataloader = val_dataloader
+# the metric casts RayIoU's rays through this smaller world
+val_evaluator = dict(point_cloud_range=point_cloud_range)
+test_evaluator = val_evaluator

@@ -157,3 +157,24 @@ def test_dataset_classes_must_be_the_train_ids():
 def test_options_of_the_other_benchmark_are_refused(options, match):
     with pytest.raises(ValueError, match=match):
         OccupancyMetric(**options)
+
+
+def test_point_cloud_range_places_the_rays_of_a_smaller_grid():
+    # The scene on a half-size grid over half the range (0.4 m voxels, +-20 m), the predicted
+    # car 2 voxels (0.8 m) too far: within the 1 m threshold with the right range. Read with
+    # Occ3D's default range the voxels would be 0.8 m and the error 1.6 m, past it.
+    sample = _sample(perfect=True)
+    grids = ('pred_occ', 'gt_occ', 'gt_mask_camera', 'gt_mask_lidar')
+    small = {k: v[50:150, 50:150].clone() if k in grids else v for k, v in sample.items()}
+    car = small['gt_occ'] == CAR
+    small['pred_occ'][car] = EMPTY
+    small['pred_occ'][torch.roll(car, 2, dims=0)] = CAR
+    small['ray_origins'] = ORIGINS[:1]
+    right = _evaluate([small], point_cloud_range=[-20.0, -20.0, -1.0, 20.0, 20.0, 5.4])
+    wrong = _evaluate([small])
+    # right range: the 0.8 m shift passes the 1 m threshold about as often as the 4 m one
+    assert right['RayIoU@1'] > right['RayIoU@4'] - 1.0
+    # wrong range: it reads as 1.6 m and fails the 1 m threshold on the car's rays
+    assert wrong['RayIoU@1'] < wrong['RayIoU@4'] - 10.0
+    with pytest.raises(ValueError, match='point_cloud_range'):
+        OccupancyMetric(point_cloud_range=[-20.0, -20.0, -1.0, 20.0, 20.0, 5.4])  # SSC mode

@@ -73,9 +73,9 @@ val_dataloader = dict(
         _dataset, ann_file='occ_infos_temporal_val.pkl', pipeline=test_pipeline, test_mode=True))
 test_dataloader = val_dataloader
 
-# TODO(occ3d-metric): switch to OccupancyMetric's Occ3D mode from branch occ3d-metric when it
-# lands (its option, e.g. mode='occ3d': mIoU inside gt_mask_camera over Occ3D labels 0-16 and
-# RayIoU from ray_origins). Until then this scores the train ids over every voxel, with no
-# camera mask and no RayIoU: not the Occ3D numbers.
-val_evaluator = dict(type='OccupancyMetric', num_classes=num_classes, class_names=class_names)
+# Occ3D's scores (OccupancyMetric benchmark='occ3d'): mIoU inside mask_camera over Occ3D labels
+# 0-16 (mIoU_camera_mask, the official number; also with the LiDAR mask and with none) and
+# RayIoU from each sample's ray_origins. Which mask the model was trained with is the dataset's
+# train_mask, logged when the dataset is built.
+val_evaluator = dict(type='OccupancyMetric', benchmark='occ3d', point_cloud_range=point_cloud_range)
 test_evaluator = val_evaluator

@@ -21,7 +21,7 @@ Predictions and GT arrive in this package's train ids (0 empty, 1..16, 17 others
 :data:`~projects.spot_occ.datasets.class_names.OCC3D_TRAIN_CLASSES`; GT 255 = ignored) and are
 scored in Occ3D's ids (:func:`~projects.spot_occ.datasets.class_names.train_ids_to_occ3d`).
 """
-from typing import Dict, List, Optional, Union
+from typing import Dict, List, Optional, Sequence, Union
 
 import numpy as np
 import torch
@@ -44,12 +44,23 @@ def _numpy(grid: Grid) -> np.ndarray:
     return grid.detach().cpu().numpy() if isinstance(grid, torch.Tensor) else np.asarray(grid)
 
 
+def voxel_sizes(point_cloud_range: Sequence[float], shape: Sequence[int]) -> List[float]:
+    """Voxel edge per axis (metres) of a grid of ``shape`` over ``point_cloud_range``."""
+    if len(point_cloud_range) != 6 or len(shape) != 3:
+        raise ValueError(f'evaluation/occ3d_benchmark.py: point_cloud_range must have 6 values '
+                         f'and the grid 3 axes, got {list(point_cloud_range)} and {tuple(shape)}')
+    return [(point_cloud_range[axis + 3] - point_cloud_range[axis]) / shape[axis]
+            for axis in range(3)]
+
+
 def occ3d_sample_stats(pred: Grid,
                        gt: Grid,
                        mask_camera: Grid,
                        mask_lidar: Grid,
                        ray_origins: Optional[np.ndarray] = None,
-                       ignore_index: int = IGNORE_INDEX) -> Dict[str, object]:
+                       ignore_index: int = IGNORE_INDEX,
+                       point_cloud_range: Sequence[float] = OCC3D_POINT_CLOUD_RANGE
+                       ) -> Dict[str, object]:
     """One sample's accumulable statistics, in Occ3D's ids.
 
     Args:
@@ -61,6 +72,9 @@ def occ3d_sample_stats(pred: Grid,
         ray_origins (np.ndarray, optional): (K, 3) LiDAR origins in metres, ego frame.
             Defaults to None: no RayIoU statistics.
         ignore_index (int): GT label left out. Defaults to 255.
+        point_cloud_range (Sequence[float]): the grid's ``[x_min, y_min, z_min, x_max, y_max,
+            z_max]`` in metres; the voxel size per axis is its extent over the grid shape.
+            Defaults to Occ3D's (0.4 m voxels at (200, 200, 16)).
 
     Returns:
         dict: ``confusion_<mask>`` ((C, C) int64) for each of :data:`VOXEL_MASKS` and, with
@@ -83,8 +97,8 @@ def occ3d_sample_stats(pred: Grid,
             torch.as_tensor(np.asarray(ray_origins, dtype=np.float64)).reshape(-1, 3),
             num_classes=len(OCC3D_CLASSES),
             free_label=OCC3D_FREE,
-            voxel_size=OCC3D_VOXEL_SIZE,
-            pc_range=OCC3D_POINT_CLOUD_RANGE,
+            voxel_size=voxel_sizes(point_cloud_range, pred_occ3d.shape),
+            pc_range=tuple(point_cloud_range),
             ignore_label=ignore_index)
     return stats
 

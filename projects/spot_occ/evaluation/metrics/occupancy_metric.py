@@ -18,7 +18,8 @@ from terminaltables import AsciiTable
 
 from ...datasets.class_names import OCC3D_TRAIN_CLASSES
 from ..functional import ABSENT_CLASS_MODES, confusion_matrix, lm_iou_stats, ssc_scores
-from ..occ3d_benchmark import occ3d_metrics, occ3d_sample_stats, occ3d_table
+from ..occ3d_benchmark import (OCC3D_POINT_CLOUD_RANGE, occ3d_metrics, occ3d_sample_stats,
+                               occ3d_table)
 
 SUBMISSION_FORMATS = ('semantickitti', 'nuscenes')
 BENCHMARKS = ('ssc', 'occ3d')
@@ -163,7 +164,8 @@ class OccupancyMetric(BaseMetric):
 
     Args:
         benchmark (str): ``'ssc'`` (SC / SSC, every option below) or ``'occ3d'`` (which
-            takes only ``ignore_index``, ``with_ray_iou``, ``collect_device`` and ``prefix``).
+            takes only ``ignore_index``, ``with_ray_iou``, ``point_cloud_range``,
+            ``collect_device`` and ``prefix``).
             Defaults to ``'ssc'``.
         class_names (Sequence[str], optional): the names of all C classes in id order, index 0
             the empty class. Defaults to None: ``dataset_meta['classes']``, which must then
@@ -179,6 +181,9 @@ class OccupancyMetric(BaseMetric):
             CPU thread, the sparser the scene the slower, see ``tools/benchmark.py
             occ3d-metric``; it runs on the device of ``pred_occ``). Defaults to None: True with
             ``benchmark='occ3d'``.
+        point_cloud_range (Sequence[float], optional): Occ3D only: the grid's extent in metres
+            (ego frame), which places the rays of RayIoU. Defaults to None: Occ3D's
+            ``[-40, -40, -1, 40, 40, 5.4]``; the demo's smaller world passes its own.
         submission_dir (str, optional): when set, every prediction is also written there in
             ``submission_format``. Defaults to None.
         submission_format (str, optional): ``'semantickitti'`` (raw-id ``.label`` files) or
@@ -198,6 +203,7 @@ class OccupancyMetric(BaseMetric):
                  ignore_index: int = 255,
                  absent_class: Optional[str] = None,
                  with_ray_iou: Optional[bool] = None,
+                 point_cloud_range: Optional[Sequence[float]] = None,
                  submission_dir: Optional[str] = None,
                  submission_format: Optional[str] = None,
                  format_only: bool = False,
@@ -213,13 +219,14 @@ class OccupancyMetric(BaseMetric):
                 submission_dir=submission_dir,
                 submission_format=submission_format,
                 format_only=format_only or None),
-            occ3d_only=dict(with_ray_iou=with_ray_iou))
+            occ3d_only=dict(with_ray_iou=with_ray_iou, point_cloud_range=point_cloud_range))
         self.benchmark = benchmark
         self._class_names = list(class_names) if class_names is not None else None
         self.num_classes = num_classes
         self.ignore_index = ignore_index
         self.absent_class = 'zero' if absent_class is None else absent_class
         self.with_ray_iou = benchmark == 'occ3d' and with_ray_iou is not False
+        self.point_cloud_range = tuple(point_cloud_range or OCC3D_POINT_CLOUD_RANGE)
         self.submission_dir = submission_dir
         self.submission_format = submission_format
         self.format_only = format_only
@@ -287,7 +294,8 @@ class OccupancyMetric(BaseMetric):
                                  f'(K, 3) with K >= 1, got {origins.shape} (sample '
                                  f'{sample.get("sample_idx")})')
         return occ3d_sample_stats(grids['pred_occ'], grids['gt_occ'], grids['gt_mask_camera'],
-                                  grids['gt_mask_lidar'], origins, self.ignore_index)
+                                  grids['gt_mask_lidar'], origins, self.ignore_index,
+                                  self.point_cloud_range)
 
     def _write_submission(self, sample: dict, pred: np.ndarray) -> None:
         from projects.spot_occ.datasets.io import (write_nuscenes_occupancy,
