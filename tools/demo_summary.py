@@ -62,15 +62,24 @@ def collect_baselines(model: Metrics, named: Sequence[str],
     return baselines
 
 
+# (metric key, title) of the headline columns; the class columns' key prefix
+SSC_COLUMNS = ([('SC_IoU', 'SC IoU'), ('SSC_mIoU', 'SSC mIoU')], 'IoU_')
+OCC3D_COLUMNS = ([('mIoU_camera_mask', 'mIoU cam'), ('mIoU_no_mask', 'mIoU all'),
+                  ('RayIoU', 'RayIoU')], 'IoU_camera_mask_')
+
+
 def format_table(rows: Dict[str, Metrics], classes: Sequence[str]) -> str:
-    """One line per predictor: SC IoU, SSC mIoU and the IoU of each class (percent)."""
+    """One line per predictor: SC IoU, SSC mIoU and the IoU of each class (percent); for the
+    Occ3D metric the mIoU inside the camera mask, without a mask, RayIoU and the class IoUs
+    inside the camera mask."""
     first = next(iter(rows.values()))
-    unknown = [name for name in classes if f'IoU_{name}' not in first]
+    headline, prefix = OCC3D_COLUMNS if 'mIoU_camera_mask' in first else SSC_COLUMNS
+    unknown = [name for name in classes if f'{prefix}{name}' not in first]
     if unknown:
-        known = [key[len('IoU_'):] for key in first if key.startswith('IoU_')]
+        known = [key[len(prefix):] for key in first if key.startswith(prefix)]
         raise SystemExit(f'--classes: no IoU of {unknown} in the metrics (classes: {known})')
-    columns: List[str] = ['SC_IoU', 'SSC_mIoU'] + [f'IoU_{name}' for name in classes]
-    titles = ['SC IoU', 'SSC mIoU'] + list(classes)
+    columns: List[str] = [key for key, _ in headline] + [f'{prefix}{name}' for name in classes]
+    titles = [title for _, title in headline] + list(classes)
     widths = [max(8, len(title)) for title in titles]
     lines = [f'{"predictor":12s} ' + ' '.join(f'{t:>{w}s}' for t, w in zip(titles, widths))]
     for name, metrics in rows.items():

@@ -6,6 +6,9 @@
   (per voxel position; ties go to the lower class id).
 - ``all_empty``: every voxel predicted empty (class 0).
 
+For Occ3D configs the GT step also gives each sample its camera and LiDAR masks and its ray
+origins, so the predictors get the Occ3D scores (camera-mask mIoU, RayIoU) like the model.
+
 GT is read through the config's own datasets and the occupancy-loading step of their pipelines,
 so it is exactly what ``tools/test.py`` scores, and each predictor is scored by the config's own
 ``test_evaluator`` (an ``OccupancyMetric``, its ``absent_class`` rule included; any submission
@@ -40,6 +43,22 @@ def gt_grids(dataset_cfg) -> Iterator[np.ndarray]:
     dataset = gt_dataset(dataset_cfg)
     for index in range(len(dataset)):
         yield np.asarray(dataset[index]['gt_occ'], dtype=np.uint8)
+
+
+# what a GT step gives the metric besides gt_occ: Occ3D's masks and RayIoU's origins
+SAMPLE_KEYS = ('gt_mask_camera', 'gt_mask_lidar', 'ray_origins')
+HEADLINE_KEYS = ('SC_IoU', 'SSC_mIoU', 'mIoU_camera_mask', 'RayIoU')
+
+
+def metric_sample(results: dict) -> dict:
+    """The GT-step output of one test sample as the metric reads a data sample: ``gt_occ``
+    ((X, Y, Z) uint8) plus the Occ3D masks (bool) and ``ray_origins`` where the step gives them."""
+    sample = dict(gt_occ=np.asarray(results['gt_occ'], dtype=np.uint8))
+    for key in SAMPLE_KEYS:
+        if key in results:
+            value = np.asarray(results[key])
+            sample[key] = value.astype(bool) if key.startswith('gt_mask') else value
+    return sample
 
 
 def majority_grid(grids, num_classes: int, ignore_index: int = 255) -> np.ndarray:
@@ -100,15 +119,16 @@ def main(argv=None) -> Dict[str, Dict[str, float]]:
     predictors = dict(majority=lambda gt: majority, all_empty=np.zeros_like)
     metrics = {name: build_metric(metric_cfg, test_set.metainfo) for name in predictors}
     for index in range(len(test_set)):
-        gt = np.asarray(test_set[index]['gt_occ'], dtype=np.uint8)  # (X, Y, Z)
+        sample = metric_sample(test_set[index])
         for name, predict in predictors.items():
-            metrics[name].process({}, [dict(pred_occ=predict(gt), gt_occ=gt)])
+            metrics[name].process({}, [dict(sample, pred_occ=predict(sample['gt_occ']))])
     results = {}
     for name, metric in metrics.items():
         print(f'{name}:')  # the metric logs its table
         results[name] = metric_scores(metric)
     for name, scores in results.items():
-        print(f'{name:10s} SC IoU {scores["SC_IoU"]:6.2f}  SSC mIoU {scores["SSC_mIoU"]:6.2f}')
+        print(f'{name:10s} ' + '  '.join(f'{key} {scores[key]:6.2f}'
+                                         for key in HEADLINE_KEYS if key in scores))
     if args.out:
         from projects.spot_occ.datasets.io import write_json
         write_json(args.out, results)

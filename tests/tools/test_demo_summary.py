@@ -88,3 +88,23 @@ def test_unknown_class_and_unreadable_file_stop(files, tmp_path):
         run(['--model', files['model'], '--classes', 'building'])
     with pytest.raises(SystemExit, match='missing.json: cannot read'):
         run(['--model', str(tmp_path / 'missing.json')])
+
+
+def test_occ3d_metrics_get_the_camera_mask_and_ray_columns(tmp_path):
+
+    def occ3d(cam, everywhere, ray, car):
+        return {
+            'mIoU_camera_mask': cam,
+            'mIoU_no_mask': everywhere,
+            'RayIoU': ray,
+            'IoU_camera_mask_car': car,
+            'IoU_no_mask_car': 0.0
+        }
+
+    model = write(tmp_path / 'model.json', occ3d(30.0, 20.0, 25.0, 12.5))
+    trivial = write(tmp_path / 'trivial.json', dict(majority=occ3d(10.0, 8.0, 5.0, 0.0)))
+    lines = run(['--model', model, '--baselines', trivial, '--classes', 'car']).splitlines()
+    header = lines.index(next(line for line in lines if line.startswith('predictor')))
+    assert lines[header].split() == ['predictor', 'mIoU', 'cam', 'mIoU', 'all', 'RayIoU', 'car']
+    assert lines[header + 1].split() == ['model', '30.00', '20.00', '25.00', '12.50']
+    assert lines[header + 2].split() == ['majority', '10.00', '8.00', '5.00', '0.00']

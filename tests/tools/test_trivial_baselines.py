@@ -139,3 +139,28 @@ def test_majority_grid_by_hand():
     np.testing.assert_array_equal(trivial_baselines.majority_grid(grids, 5), [[1, 3, 4]])
     with pytest.raises(ValueError, match='training split is empty'):
         trivial_baselines.majority_grid([], 5)
+
+
+def test_occ3d_config_scores_with_masks_and_rays(tmp_path):
+    # the Occ3D demo config on a tiny Occ3D-format world: the predictors get the camera mask
+    # and the ray origins from the GT step, so they get the Occ3D scores the model gets
+    out = str(tmp_path / 'world')
+    with contextlib.redirect_stdout(io.StringIO()):
+        make_demo_data.main([
+            '--out', out, '--format', 'occ3d', '--num-train', '1', '--num-val', '1', '--grid',
+            '100', '100', '16', '--img-size', '32', '96', '--azimuth', '128', '--occ3d-range-scale',
+            '0.5', '--occ3d-frames', '2'
+        ])
+    root = osp.join(out, 'occ3d')
+    options = []
+    for loader in ('train_dataloader', 'test_dataloader'):
+        options += [
+            f'{loader}.dataset.data_root={root}/',
+            f'{loader}.dataset.occ_root={osp.join(root, "gts")}'
+        ]
+    config = osp.join(REPO_ROOT, 'configs', 'spot_occ_occ3d_demo.py')
+    results = run([config, '--cfg-options', *options])
+    empty, majority = results['all_empty'], results['majority']
+    assert {'mIoU_camera_mask', 'mIoU_no_mask', 'RayIoU'} <= set(majority)
+    assert empty['RayIoU'] == 0.0  # no ray of an empty prediction hits anything
+    assert majority['mIoU_camera_mask'] > 0.0
