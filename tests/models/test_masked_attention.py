@@ -1,4 +1,5 @@
 """Dense masked cross-attention baseline and mask pooling onto levels."""
+import pytest
 import torch
 
 import projects.spot_occ  # noqa: F401
@@ -52,6 +53,12 @@ def test_mask_restricts_attention_and_blocked_rows_are_unblocked():
 def test_pooling_factor_follows_stride_two_hierarchy():
     assert pooling_factor((128, 128, 10), (32, 32, 3)) == 4
     assert pooling_factor((512, 512, 40), (16, 16, 2)) == 32
+    # Occ3D's LSS grid: 100 -> 50 -> 25 -> 13 and 8 -> 4 -> 2 -> 1, not a divisible chain
+    assert pooling_factor((100, 100, 8), (25, 25, 2)) == 4
+    assert pooling_factor((100, 100, 8), (13, 13, 1)) == 8
+    assert pooling_factor((50, 50, 8), (7, 7, 1)) == 8
+    with pytest.raises(ValueError, match='does not pool'):
+        pooling_factor((100, 100, 8), (12, 12, 1))  # no stride-2 chain gives 12
     coords = torch.tensor([[127, 0, 9], [4, 3, 7]])
     cells = level_cell_index(coords, (128, 128, 10), (32, 32, 3))
     assert cells.tolist() == [(31 * 32 + 0) * 3 + 2, (1 * 32 + 0) * 3 + 1]
