@@ -88,8 +88,8 @@ def test_spconv_cpu_convs_are_exact_with_several_threads():
     """spconv's CPU scatter-adds race with more than one thread; compat runs them on one."""
     spconv = pytest.importorskip('spconv.pytorch', reason='spconv is installed with the project')
     import projects.spot_occ.compat  # noqa: F401
-    from tests.models.sparse_inputs import random_voxels
-    voxels = random_voxels((9, 8, 5), 300, 4, batch_size=2)
+    from projects.spot_occ.models.utils.sparse_voxels import SparseVoxels
+    voxels = SparseVoxels.random((9, 8, 5), 300, 4, torch.Generator().manual_seed(0), batch_size=2)
     torch.manual_seed(0)
     conv = spconv.SubMConv3d(4, 6, 3, padding=1, bias=False)
     threads = torch.get_num_threads()

@@ -4,20 +4,25 @@ import torch
 
 from projects.spot_occ.models.layers.level_memory import LevelMemory, MaskFeatureGrid
 from projects.spot_occ.models.layers.query_guidance import PredictedMaskGuidance
-from .sparse_inputs import random_voxels
+from projects.spot_occ.models.utils.sparse_voxels import SparseVoxels
 
 C, L = 6, 4
 NESTED = (8, 8, 5), [(2, 2, 2), (4, 4, 3)]  # factors 4 and 2 (z 5 -> 2 / 3): 4 pools from 2
 NOT_NESTED = (12, 12, 6), [(4, 4, 2), (6, 6, 3)]  # factors 3 and 2: both pool from the voxels
 
 
+def _voxels(shape, num_voxels, batch, seed):
+    return SparseVoxels.random(
+        shape, num_voxels, C, torch.Generator().manual_seed(seed), batch_size=batch)
+
+
 def _setup(batch=2, grids=NESTED):
     mask_shape, level_shapes = grids
-    grid = MaskFeatureGrid.from_voxels(random_voxels(mask_shape, 120, C, batch, seed=0))
+    grid = MaskFeatureGrid.from_voxels(_voxels(mask_shape, 120, batch, seed=0))
     memories = [
         LevelMemory.from_voxels(
-            random_voxels(shape, shape[0] * shape[1] * shape[2] // 2, C, batch, seed=i + 1),
-            torch.zeros(C), C // 3) for i, shape in enumerate(level_shapes)
+            _voxels(shape, shape[0] * shape[1] * shape[2] // 2, batch, seed=i + 1), torch.zeros(C),
+            C // 3) for i, shape in enumerate(level_shapes)
     ]
     embed = torch.randn(batch, L, C, generator=torch.Generator().manual_seed(9))
     masks = [embed[b] @ grid.feats[grid.rows(b)].t() for b in range(batch)]  # (L, V_b)
@@ -78,7 +83,7 @@ def test_max_rule_needs_the_masks_and_bad_pooling_raises():
                                                        ('mean', True)])
 def test_row_masks_are_the_dense_masks_at_the_active_voxels(pooling, active_cells_only):
     grid, memories, embed, masks = _setup()
-    grid = MaskFeatureGrid.from_voxels(random_voxels(NESTED[0], 25, C, 2, seed=3))  # sparse
+    grid = MaskFeatureGrid.from_voxels(_voxels(NESTED[0], 25, 2, seed=3))  # sparse
     masks = [embed[b] @ grid.feats[grid.rows(b)].t() for b in range(2)]
     guidance = PredictedMaskGuidance(pooling, grid, memories, active_cells_only)
     empty_active_cells = 0

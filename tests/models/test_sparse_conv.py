@@ -6,7 +6,7 @@ spconv = pytest.importorskip('spconv.pytorch', reason='spconv is needed for the 
 
 import projects.spot_occ.compat  # noqa: F401,E402  (spconv CPU backward)
 from projects.spot_occ.models.utils import sparse_conv  # noqa: E402
-from tests.models.sparse_inputs import random_voxels  # noqa: E402
+from projects.spot_occ.models.utils.sparse_voxels import SparseVoxels  # noqa: E402
 
 
 def _by_voxel(tensor):
@@ -28,12 +28,13 @@ def _by_voxel(tensor):
 def test_dense_path_equals_spconv(kind, kwargs, num_voxels):
     """Sparse, every cell in random order (360), and the zero-copy whole-grid case."""
     torch.manual_seed(0)
-    voxels = random_voxels((9, 8, 5),
-                           360 if num_voxels == 'whole grid in C order' else num_voxels,
-                           4,
-                           batch_size=2)
+    voxels = SparseVoxels.random((9, 8, 5),
+                                 360 if num_voxels == 'whole grid in C order' else num_voxels,
+                                 4,
+                                 torch.Generator().manual_seed(0),
+                                 batch_size=2)
     if num_voxels == 'whole grid in C order':
-        order = sparse_conv._flat_cells(voxels.coords, voxels.spatial_shape).argsort()
+        order = voxels.linear_ids().argsort()
         voxels = type(voxels)(voxels.coords[order], voxels.feats[order], voxels.spatial_shape, 2)
     ours = getattr(sparse_conv, kind)(4, 6, bias=True, **kwargs)
     ours.dense_threshold = 0.0  # always dense
@@ -58,7 +59,7 @@ def test_dense_path_equals_spconv(kind, kwargs, num_voxels):
 def test_sparse_grids_and_disabled_threshold_run_spconv(monkeypatch):
     calls = []
     monkeypatch.setattr(sparse_conv, 'dense_sparse_conv', lambda *a: calls.append(a))
-    voxels = random_voxels((16, 16, 8), 20, 4, batch_size=1)  # 1% active
+    voxels = SparseVoxels.random((16, 16, 8), 20, 4, torch.Generator().manual_seed(0))  # 1% active
     conv = sparse_conv.SubMConv3d(4, 4, 3, padding=1)
     tensor = spconv.SparseConvTensor(voxels.feats, voxels.coords, list(voxels.spatial_shape), 1)
     assert conv(tensor).features.shape == (20, 4)

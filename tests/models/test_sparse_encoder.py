@@ -7,7 +7,7 @@ pytest.importorskip('spconv.pytorch', reason='spconv is needed for the sparse en
 pytest.importorskip('mmdet3d', reason='mmdet3d is needed to register the encoder')
 
 from projects.spot_occ.models.backbones import SparseUNetEncoder  # noqa: E402
-from tests.models.sparse_inputs import random_voxels  # noqa: E402
+from projects.spot_occ.models.utils.sparse_voxels import SparseVoxels  # noqa: E402
 
 
 @pytest.mark.parametrize('grid, expected', [
@@ -20,7 +20,8 @@ def test_grid_sizes_of_both_datasets(grid, expected):
         channels=(8, 16, 32, 32),
         num_blocks=(1, 1, 0, 0),
         completion=(True, True, True, False)).eval()
-    outputs = encoder(random_voxels(grid, 40, 8, batch_size=2))
+    outputs = encoder(
+        SparseVoxels.random(grid, 40, 8, torch.Generator().manual_seed(0), batch_size=2))
     assert [o.spatial_shape for o in outputs] == expected
     assert [o.num_channels for o in outputs] == [8, 16, 32, 32]
     assert all(o.batch_size == 2 for o in outputs)
@@ -29,7 +30,7 @@ def test_grid_sizes_of_both_datasets(grid, expected):
 
 
 def test_completion_grows_the_active_set_and_blocks_keep_it():
-    voxels = random_voxels((32, 32, 8), 20, 4)
+    voxels = SparseVoxels.random((32, 32, 8), 20, 4, torch.Generator().manual_seed(0))
     grows = SparseUNetEncoder(
         in_channels=4, channels=(4, 4), num_blocks=(1, 1), completion=(True, False)).eval()
     keeps = SparseUNetEncoder(
@@ -49,7 +50,7 @@ def test_real_channels_nuscenes_forward_and_backward():
         channels=(128, 256, 512, 1024),
         num_blocks=(2, 2, 0, 0),
         completion=(True, True, True, False))
-    voxels = random_voxels((128, 128, 10), 20, 128)
+    voxels = SparseVoxels.random((128, 128, 10), 20, 128, torch.Generator().manual_seed(0))
     voxels.feats.requires_grad_(True)
     outputs = encoder(voxels)
     assert outputs[-1].spatial_shape == (16, 16, 2) and outputs[-1].num_channels == 1024
@@ -61,4 +62,4 @@ def test_rejects_wrong_channels():
     encoder = SparseUNetEncoder(
         in_channels=4, channels=(4, ), num_blocks=(0, ), completion=(False, ))
     with pytest.raises(ValueError, match='sparse_unet_encoder.py'):
-        encoder(random_voxels((8, 8, 8), 5, 3))
+        encoder(SparseVoxels.random((8, 8, 8), 5, 3, torch.Generator().manual_seed(0)))

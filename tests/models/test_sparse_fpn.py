@@ -11,7 +11,6 @@ from projects.spot_occ.models.backbones import SparseUNetEncoder  # noqa: E402
 from projects.spot_occ.models.necks import SparseFeaturePyramid  # noqa: E402
 from projects.spot_occ.models.necks import sparse_voxel_ops  # noqa: E402
 from projects.spot_occ.models.utils.sparse_voxels import SparseVoxels  # noqa: E402
-from tests.models.sparse_inputs import random_voxels  # noqa: E402
 
 
 def test_lookup_voxels_finds_matches_and_flags_misses():
@@ -24,7 +23,7 @@ def test_lookup_voxels_finds_matches_and_flags_misses():
 
 def test_transposed_upsample_equals_dense_conv_transpose():
     torch.manual_seed(0)
-    coarse = random_voxels((4, 4, 3), 20, 3, batch_size=2)
+    coarse = SparseVoxels.random((4, 4, 3), 20, 3, torch.Generator().manual_seed(0), batch_size=2)
     weight = torch.randn(8, 3, 5)
     # every child of every active coarse voxel, restricted to a (8, 8, 5) fine grid
     children = torch.stack(torch.meshgrid(*[torch.arange(2)] * 3, indexing='ij'), -1).view(8, 3)
@@ -95,7 +94,7 @@ def _tiny_encoder_and_pyramid(generate_children):
 ])
 def test_pyramid_levels_coarse_to_fine(grid, levels_shape, generate_children):
     encoder, pyramid = _tiny_encoder_and_pyramid(generate_children)
-    voxels = random_voxels(grid, 40, 8, batch_size=2)
+    voxels = SparseVoxels.random(grid, 40, 8, torch.Generator().manual_seed(0), batch_size=2)
     encoded = encoder(voxels)
     levels, mask_features = pyramid(encoded)
     assert [lvl.spatial_shape for lvl in levels] == levels_shape

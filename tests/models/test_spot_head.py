@@ -24,18 +24,8 @@ LEVEL_SHAPES = [(2, 2, 1), (4, 4, 1), (8, 8, 2)]
 MASK_SHAPE, FACTOR = (8, 8, 2), 2
 
 
-def _voxels(shape, batch, frac, gen, feats_fn=None):
-    rows = []
-    for b in range(batch):
-        cells = torch.randperm(shape[0] * shape[1] * shape[2], generator=gen)
-        cells = cells[:max(1, int(frac * cells.numel()))]
-        xyz = torch.stack(
-            (cells // (shape[1] * shape[2]), cells // shape[2] % shape[1], cells % shape[2]), 1)
-        rows.append(torch.cat((torch.full_like(xyz[:, :1], b), xyz), 1))
-    coords = torch.cat(rows).int()
-    feats = (
-        torch.randn(coords.shape[0], C, generator=gen) if feats_fn is None else feats_fn(coords))
-    return SparseVoxels(coords, feats, shape, batch)
+def _voxels(shape, batch, frac, gen):
+    return SparseVoxels.random(shape, frac, C, gen, batch_size=batch)
 
 
 def _inputs(batch=2, seed=0):

@@ -103,23 +103,13 @@ def parse_args(argv=None) -> argparse.Namespace:
     return parser.parse_args(argv)
 
 
-def random_voxels(shape, fraction: float, gen: torch.Generator, device):
-    from projects.spot_occ.models.utils.sparse_voxels import SparseVoxels
-    num_cells = shape[0] * shape[1] * shape[2]
-    cells = torch.randperm(num_cells, generator=gen)[:max(1, int(fraction * num_cells))]
-    xyz = torch.stack(
-        (cells // (shape[1] * shape[2]), cells // shape[2] % shape[1], cells % shape[2]), 1)
-    coords = torch.cat((torch.zeros_like(xyz[:, :1]), xyz), 1).int()
-    feats = torch.randn(coords.shape[0], EMBED_DIMS, generator=gen)
-    return SparseVoxels(coords.to(device), feats.to(device), shape, 1)
-
-
 def build_case(args, dataset: str, variant: str):
     """Head, inputs and data sample of one (dataset, variant), identical seeds."""
     from mmdet3d.registry import MODELS
     from mmdet3d.structures import Det3DDataSample
 
     import projects.spot_occ  # noqa: F401
+    from projects.spot_occ.models.utils.sparse_voxels import SparseVoxels
     scale = SCALES[dataset]
     variant_cfg = dict(VARIANTS[variant])
     if args.topk_ratio is not None and variant_cfg['cross_attn_type'] == 'spot':
@@ -134,8 +124,10 @@ def build_case(args, dataset: str, variant: str):
             **variant_cfg,
             dn_cfg=dict(type='DNQueryGenerator') if args.dn else None)).to(args.device)
     gen = torch.Generator().manual_seed(1)
-    levels = [random_voxels(s, args.active_fraction, gen, args.device) for s in scale['levels']]
-    mask_features = random_voxels(scale['mask'], args.active_fraction, gen, args.device)
+    *levels, mask_features = [
+        SparseVoxels.random(shape, args.active_fraction, EMBED_DIMS, gen, args.device)
+        for shape in scale['levels'] + [scale['mask']]
+    ]
     sample = Det3DDataSample()
     gt_shape = [s * scale['factor'] for s in scale['mask']]
     sample.gt_occ = torch.randint(

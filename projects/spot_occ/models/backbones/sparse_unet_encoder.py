@@ -16,18 +16,6 @@ from .sparse_residual_block import SparseResidualBlock, sparse_conv_bn_relu
 IntOrTriple = Union[int, Sequence[int]]
 
 
-def to_sparse_tensor(voxels: SparseVoxels) -> spconv.SparseConvTensor:
-    """Wrap :class:`SparseVoxels` as a spconv tensor (coords are already ``[b, x, y, z]``)."""
-    return spconv.SparseConvTensor(voxels.feats, voxels.coords.int(), list(voxels.spatial_shape),
-                                   voxels.batch_size)
-
-
-def from_sparse_tensor(tensor: spconv.SparseConvTensor) -> SparseVoxels:
-    """The inverse of :func:`to_sparse_tensor`."""
-    return SparseVoxels(tensor.indices, tensor.features, tuple(tensor.spatial_shape),
-                        tensor.batch_size)
-
-
 @MODELS.register_module()
 class SparseUNetEncoder(BaseModule):
     """Four-level sparse encoder: submanifold residual blocks keep the active set, stride-1
@@ -108,9 +96,9 @@ class SparseUNetEncoder(BaseModule):
         if voxels.num_channels != self.in_channels:
             raise ValueError(f'sparse_unet_encoder.py: input voxels have {voxels.num_channels} '
                              f'channels, expected {self.in_channels}')
-        x = to_sparse_tensor(voxels)
+        x = voxels.to_spconv()
         outputs = []
         for level in self.levels:
             x = level(x)
-            outputs.append(from_sparse_tensor(x))
+            outputs.append(SparseVoxels.from_spconv(x))
         return outputs

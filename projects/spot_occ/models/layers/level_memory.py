@@ -8,7 +8,7 @@ from typing import List, Tuple
 
 import torch
 
-from ..utils.sparse_voxels import SparseVoxels
+from ..utils.sparse_voxels import SparseVoxels, linear_index
 from .position_encoding import sine_position_encoding_3d
 
 
@@ -34,12 +34,6 @@ def sort_by_batch(voxels: SparseVoxels) -> Tuple[torch.Tensor, torch.Tensor, Lis
         return voxels.coords[:, 1:].long(), voxels.feats, offsets
     order = torch.argsort(batch, stable=True)
     return voxels.coords[order, 1:].long(), voxels.feats[order], offsets
-
-
-def flat_cell_index(coords: torch.Tensor, spatial_shape: Tuple[int, int, int]) -> torch.Tensor:
-    """(V,) long C-order cell index ``(x * Y + y) * Z + z`` of (V, 3) voxel indices."""
-    _, size_y, size_z = spatial_shape
-    return (coords[:, 0] * size_y + coords[:, 1]) * size_z + coords[:, 2]
 
 
 @dataclass
@@ -90,7 +84,7 @@ class LevelMemory:
 
     def cell_index(self) -> torch.Tensor:
         """(V,) flat cell index of every active voxel within its sample's grid."""
-        return flat_cell_index(self.coords, self.spatial_shape)
+        return linear_index(self.coords, self.spatial_shape)
 
     def batch_index(self) -> torch.Tensor:
         """(V,) long sample index of every row."""

@@ -6,11 +6,12 @@ A source cell ``i`` lies in level cell ``i // f`` per axis, with the integer fac
 ``f = X_src / X_level`` taken from x and checked on every axis (``ceil(size_src / f) ==
 size_level``): the stride-2 sparse-conv hierarchy, e.g. z 10 -> 5 -> 3 -> 2 (f = 2, 4, 8).
 """
+import math
 from typing import Sequence
 
 import torch
 
-from .level_memory import flat_cell_index
+from ..utils.sparse_voxels import linear_index
 
 
 def pooling_factor(src_shape: Sequence[int], level_shape: Sequence[int]) -> int:
@@ -27,7 +28,7 @@ def level_cell_index(coords: torch.Tensor, src_shape: Sequence[int],
                      level_shape: Sequence[int]) -> torch.Tensor:
     """(V,) flat level-cell index of (V, 3) long source voxel indices."""
     factor = pooling_factor(src_shape, level_shape)
-    return flat_cell_index(torch.div(coords, factor, rounding_mode='floor'), tuple(level_shape))
+    return linear_index(torch.div(coords, factor, rounding_mode='floor'), tuple(level_shape))
 
 
 def pool_masks_to_level(masks: torch.Tensor, cell_index: torch.Tensor,
@@ -60,12 +61,11 @@ def class_presence_per_cell(gt_occ: torch.Tensor, labels: torch.Tensor,
         torch.Tensor: (R, G) bool, ``True`` where a voxel of class ``labels[r]`` falls.
     """
     factor = pooling_factor(gt_occ.shape, level_shape)
-    size_y, size_z = int(level_shape[1]), int(level_shape[2])
     axes = [torch.arange(s, device=gt_occ.device) // factor for s in gt_occ.shape]
-    cell = (axes[0][:, None, None] * size_y + axes[1][None, :, None]) * size_z \
-        + axes[2][None, None, :]  # (X, Y, Z)
+    cell = linear_index((axes[0][:, None, None], axes[1][None, :, None], axes[2][None, None, :]),
+                        level_shape)  # (X, Y, Z)
     valid = gt_occ != 255
-    num_cells = int(level_shape[0]) * size_y * size_z
+    num_cells = math.prod(int(s) for s in level_shape)
     key = cell[valid] * 256 + gt_occ[valid].long()
     present = torch.zeros(num_cells * 256, dtype=torch.bool, device=gt_occ.device)
     present[key] = True

@@ -24,6 +24,7 @@ from typing import List, Optional
 
 import torch
 
+from ..utils.sparse_voxels import from_linear
 from .level_memory import LevelMemory, MaskFeatureGrid
 from .mask_pooling import level_cell_index, pool_masks_to_level, pooling_factor
 
@@ -102,8 +103,8 @@ class PredictedMaskGuidance:
             else:
                 eval_cells = occupied
             pooled[i] = (eval_cells, rows, sums[eval_cells] / counts[eval_cells, None])
-            source = (torch.stack(torch.unravel_index(occupied, memory.spatial_shape), 1),
-                      sums[occupied], counts[occupied], tuple(memory.spatial_shape), factor)
+            source = (torch.stack(from_linear(occupied, memory.spatial_shape), 1), sums[occupied],
+                      counts[occupied], tuple(memory.spatial_shape), factor)
         return pooled
 
     @torch.no_grad()

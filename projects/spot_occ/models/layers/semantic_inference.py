@@ -28,7 +28,7 @@ from typing import List, Sequence, Tuple
 
 import torch
 
-from .level_memory import flat_cell_index
+from ..utils.sparse_voxels import from_linear, linear_index
 
 # Least lower bound of score_a - score_b (score units, at most Q) for a whole cell to take a
 # label: above the float32 rounding of a Q-term sum, so that a cell's label equals the
@@ -134,13 +134,12 @@ def cell_labels(probs: torch.Tensor,
 def _block_logits(dense: torch.Tensor, cells: torch.Tensor, axes: List[_AxisCells],
                   cell_shape: Sequence[int]) -> torch.Tensor:
     """(C, f, f, f, Q) upsampled logits of the slots of cells (flat indices into R)."""
-    index = (cells // (cell_shape[1] * cell_shape[2]), cells // cell_shape[2] % cell_shape[1],
-             cells % cell_shape[2])
+    index = from_linear(cells, cell_shape)
     rows = dense.view(-1, dense.shape[-1])
-    _, size_y, size_z = dense.shape[:3]
     corners = [[axis.low[i], axis.high[i]] for axis, i in zip(axes, index)]
     block = torch.stack([
-        rows.index_select(0, (corners[0][cx] * size_y + corners[1][cy]) * size_z + corners[2][cz])
+        rows.index_select(
+            0, linear_index((corners[0][cx], corners[1][cy], corners[2][cz]), dense.shape[:3]))
         for cx in (0, 1) for cy in (0, 1) for cz in (0, 1)
     ], 1).view(-1, 2, 2, 2, rows.shape[1])  # (C, x, y, z, Q)
     for dim, (axis, i) in enumerate(zip(axes, index)):
@@ -187,12 +186,12 @@ def semantic_from_sparse_masks(cls_logits: torch.Tensor,
     if mask_logits.shape[1] == 0:
         return labels
     probs = cls_logits.softmax(-1)[:, :-1].to(mask_logits.dtype)  # (Q, K)
-    voxels = flat_cell_index(coords.long(), shape)
+    voxels = linear_index(coords, shape)
     rows = mask_logits.t().contiguous()  # (V, Q)
     dense = mask_logits.new_zeros(shape[0] * shape[1] * shape[2], num_queries)
     dense = dense.index_copy_(0, voxels, rows).view(*shape, num_queries)
     padded = tuple(s + 2 for s in shape)
-    padded_voxels = flat_cell_index(coords.long() + 1, padded)
+    padded_voxels = linear_index(coords.long() + 1, padded)
     highest, lowest = [
         mask_logits.new_full((padded[0] * padded[1] * padded[2], num_queries),
                              fill).index_copy_(0, padded_voxels, rows).view(*padded, num_queries)
@@ -226,11 +225,11 @@ def semantic_from_sparse_masks(cls_logits: torch.Tensor,
     flat_keep = torch.cat((keep.view(-1), keep.new_zeros(1)))
     spare = flat_labels.numel() - 1
     for cells in undecided.split(max(1, chunk_size // factor**3)):
-        index = (cells // (cell_shape[1] * cell_shape[2]), cells // cell_shape[2] % cell_shape[1],
-                 cells % cell_shape[2])
+        index = from_linear(cells, cell_shape)
         out = [axis.output[i] for axis, i in zip(axes, index)]  # (C, f) each, -1 for none
-        target = (out[0][:, :, None, None] * out_shape[1] + out[1][:, None, :, None]) * \
-            out_shape[2] + out[2][:, None, None, :]
+        target = linear_index(
+            (out[0][:, :, None, None], out[1][:, None, :, None], out[2][:, None, None, :]),
+            out_shape)  # (C, f, f, f)
         outside = (out[0][:, :, None, None] < 0) | (out[1][:, None, :, None] < 0) | \
             (out[2][:, None, None, :] < 0)
         target = torch.where(outside, spare, target).view(-1)  # (C f^3,)

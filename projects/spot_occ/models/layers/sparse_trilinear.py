@@ -15,14 +15,14 @@ from typing import Sequence, Tuple
 
 import torch
 
-from .level_memory import flat_cell_index
+from ..utils.sparse_voxels import linear_index
 
 
 def dense_index_grid(coords: torch.Tensor, spatial_shape: Sequence[int]) -> torch.Tensor:
     """(G,) long: row of each cell in the (V, 3) active ``coords``, -1 where inactive."""
     size_x, size_y, size_z = (int(s) for s in spatial_shape)
     grid = torch.full((size_x * size_y * size_z, ), -1, dtype=torch.long, device=coords.device)
-    grid[flat_cell_index(coords.long(), (size_x, size_y, size_z))] = torch.arange(
+    grid[linear_index(coords, (size_x, size_y, size_z))] = torch.arange(
         coords.shape[0], device=coords.device)
     return grid
 
@@ -52,9 +52,7 @@ def trilinear_corners(points: torch.Tensor,
         picks = [(corner >> (2 - a)) & 1 for a in range(3)]
         index = [taps[a][1] if picks[a] else taps[a][0] for a in range(3)]
         weight = [taps[a][2] if picks[a] else 1 - taps[a][2] for a in range(3)]
-        cells.append(
-            flat_cell_index(torch.stack(index, -1).reshape(-1, 3),
-                            spatial_shape).view(index[0].shape))
+        cells.append(linear_index(index, spatial_shape))
         weights.append(weight[0] * weight[1] * weight[2])
     return torch.stack(cells, -1), torch.stack(weights, -1)
 

@@ -11,7 +11,6 @@ from mmdet3d.registry import MODELS
 from mmengine.model import BaseModule
 from torch import nn
 
-from ..backbones.sparse_unet_encoder import from_sparse_tensor, to_sparse_tensor
 from ..utils import sparse_conv
 from ..utils.sparse_voxels import SparseVoxels
 from .sparse_transposed_upsample import SparseTransposedUpsample
@@ -109,7 +108,7 @@ class SparseFeaturePyramid(BaseModule):
             else:
                 coords, feats = self._fuse(fused, voxels, lateral, self.upsamples[level])
             fused = SparseVoxels(coords, feats, voxels.spatial_shape, voxels.batch_size)
-            outputs[level] = from_sparse_tensor(self.outputs[level](to_sparse_tensor(fused)))
+            outputs[level] = SparseVoxels.from_spconv(self.outputs[level](fused.to_spconv()))
         levels = outputs[1:self.num_levels_out + 1][::-1]
         return levels, outputs[0]
 

@@ -7,14 +7,7 @@ from typing import Sequence, Tuple
 
 import torch
 
-from ..utils.sparse_voxels import SparseVoxels
-
-
-def voxel_linear_ids(coords: torch.Tensor, spatial_shape: Sequence[int]) -> torch.Tensor:
-    """(V,) long ids ``((b * X + x) * Y + y) * Z + z`` of (V, 4) ``[b, x, y, z]`` coords."""
-    x_size, y_size, z_size = (int(s) for s in spatial_shape)
-    b, x, y, z = coords.long().unbind(1)
-    return ((b * x_size + x) * y_size + y) * z_size + z
+from ..utils.sparse_voxels import SparseVoxels, linear_index
 
 
 def lookup_voxels(query_coords: torch.Tensor, key_coords: torch.Tensor,
@@ -30,8 +23,9 @@ def lookup_voxels(query_coords: torch.Tensor, key_coords: torch.Tensor,
         tuple[torch.Tensor, torch.Tensor]: (V_q,) row of the match in ``key_coords`` (0 where
         not found) and (V_q,) bool found mask.
     """
-    query_ids = voxel_linear_ids(query_coords, spatial_shape)
-    key_ids = voxel_linear_ids(key_coords, spatial_shape)
+    shape = (-1, *spatial_shape)  # ids ((b * X + x) * Y + y) * Z + z; B is not needed
+    query_ids = linear_index(query_coords, shape)
+    key_ids = linear_index(key_coords, shape)
     if key_ids.numel() == 0:
         zeros = torch.zeros_like(query_ids)
         return zeros, zeros.bool()
@@ -66,7 +60,7 @@ def transposed_upsample(coarse: SparseVoxels, fine_coords: torch.Tensor, weight:
         raise ValueError(f'sparse_voxel_ops.py: {int((~found).sum())} fine voxels have no '
                          'active parent voxel at the coarser level')
     remainder = (fine_coords % strides).long()  # (V_f, 4)
-    offsets = (remainder[:, 1] * stride[1] + remainder[:, 2]) * stride[2] + remainder[:, 3]
+    offsets = linear_index(remainder[:, 1:], stride)  # (V_f,) position inside the parent
     gathered = coarse.feats[parents]  # (V_f, C_in)
     out = gathered.new_zeros(fine_coords.shape[0], weight.shape[2])
     for offset in range(weight.shape[0]):

@@ -20,6 +20,8 @@ import spconv.pytorch as spconv
 import torch
 import torch.nn.functional as F
 
+from .sparse_voxels import linear_index
+
 DENSE_THRESHOLD = 0.25  # share of active cells from which the dense path runs on CPU
 
 
@@ -27,13 +29,6 @@ def active_share(x: spconv.SparseConvTensor) -> float:
     """V / (B * X * Y * Z) of a sparse tensor."""
     cells = x.batch_size * math.prod(int(s) for s in x.spatial_shape)
     return x.indices.shape[0] / max(cells, 1)
-
-
-def _flat_cells(indices: torch.Tensor, spatial_shape) -> torch.Tensor:
-    """(V,) long C-order cell ``((b * X + x) * Y + y) * Z + z`` of (V, 4) [b, x, y, z] indices."""
-    b, i, j, k = indices.long().unbind(1)
-    size_x, size_y, size_z = (int(s) for s in spatial_shape)
-    return ((b * size_x + i) * size_y + j) * size_z + k
 
 
 def _is_whole_grid(cells: torch.Tensor, num_cells: int) -> bool:
@@ -82,7 +77,7 @@ def dense_sparse_conv(conv: spconv.conv.SparseConvolution,
     kernel = tuple(int(k) for k in conv.kernel_size)
     stride = (1, 1, 1) if conv.subm else tuple(int(s) for s in conv.stride)
     padding = tuple(k // 2 for k in kernel) if conv.subm else tuple(int(p) for p in conv.padding)
-    cells = _flat_cells(x.indices, x.spatial_shape)
+    cells = linear_index(x.indices, (x.batch_size, *x.spatial_shape))  # (V,) C order
     out = F.conv3d(_scatter_dense(x, cells), weight, conv.bias, stride, padding)
     if conv.subm:
         indices, out_cells = x.indices, cells
@@ -92,7 +87,7 @@ def dense_sparse_conv(conv: spconv.conv.SparseConvolution,
         occupancy = occupancy.view(x.batch_size, 1, *x.spatial_shape)
         reached = F.max_pool3d(occupancy, kernel, stride, padding)[:, 0] > 0  # (B, X', Y', Z')
         indices = torch.nonzero(reached).to(x.indices.dtype)  # (V', 4) [b, x, y, z], C order
-        out_cells = _flat_cells(indices, out.shape[2:])
+        out_cells = linear_index(indices, out.shape[:1] + out.shape[2:])
     feats = _gather_voxels(out, out_cells)  # (V', C_out)
     result = spconv.SparseConvTensor(feats, indices, list(out.shape[2:]), x.batch_size)
     if conv.subm:  # the same voxels: spconv's cached pairs stay valid for later convs

@@ -16,7 +16,7 @@ from typing import Sequence, Tuple
 import torch
 import torch.nn.functional as F
 
-from ..utils.sparse_voxels import SparseVoxels
+from ..utils.sparse_voxels import SparseVoxels, from_linear, linear_index
 
 NUM_CAMERA_PARAMS = 27
 
@@ -136,15 +136,11 @@ def voxel_pooling(points: torch.Tensor, feats: torch.Tensor, point_cloud_range: 
     indices, inside = voxel_indices(points, point_cloud_range, grid_size)  # (B, P, 3), (B, P)
     batch_idx = torch.arange(batch_size, device=points.device)[:, None].expand_as(inside)
     batch_idx, indices, kept = batch_idx[inside], indices[inside], feats[inside]  # (P', ...)
-    linear = ((batch_idx * x_size + indices[:, 0]) * y_size + indices[:, 1]) * z_size \
-        + indices[:, 2]  # (P',)
+    shape = (batch_size, x_size, y_size, z_size)
+    linear = linear_index((batch_idx, *indices.unbind(1)), shape)  # (P',)
     unique_ids, inverse = torch.unique(linear, return_inverse=True)  # (V,), (P',)
     pooled = kept.new_zeros(unique_ids.numel(), channels).index_add_(0, inverse, kept)
-    z = unique_ids % z_size
-    y = (unique_ids // z_size) % y_size
-    x = (unique_ids // (z_size * y_size)) % x_size
-    b = unique_ids // (z_size * y_size * x_size)
-    coords = torch.stack([b, x, y, z], dim=1).int()  # (V, 4)
+    coords = torch.stack(from_linear(unique_ids, shape), dim=1).int()  # (V, 4) [b, x, y, z]
     return SparseVoxels(coords, pooled, (x_size, y_size, z_size), batch_size)
 
 
