@@ -4,8 +4,8 @@ import torch
 import projects.spot_occ  # noqa: F401
 from projects.spot_occ.models.layers import MaskedCrossAttention
 from projects.spot_occ.models.layers.level_memory import LevelMemory
-from projects.spot_occ.models.layers.mask_pooling import (class_presence_per_cell, level_cell_index,
-                                                          pool_masks_to_level, pooling_factor)
+from projects.spot_occ.models.layers.mask_pooling import (level_cell_index, pool_masks_to_level,
+                                                          pooling_factor)
 from projects.spot_occ.models.layers.masked_cross_attention import densify_memory
 from projects.spot_occ.models.utils.sparse_voxels import SparseVoxels
 
@@ -62,12 +62,3 @@ def test_pool_masks_is_max_over_children():
     masks = torch.tensor([[True, False, False, False], [False, False, False, True]])
     cells = level_cell_index(coords, (4, 2, 2), (2, 1, 1))
     assert pool_masks_to_level(masks, cells, 2).tolist() == [[True, False], [False, True]]
-
-
-def test_class_presence_ignores_255():
-    gt = torch.zeros(4, 4, 2, dtype=torch.uint8)
-    gt[0, 0, 0] = 3
-    gt[3, 3, 1] = 255
-    presence = class_presence_per_cell(gt, torch.tensor([0, 3]), (2, 2, 1))
-    assert presence[1].tolist() == [True, False, False, False]
-    assert presence[0].tolist() == [True, True, True, True]

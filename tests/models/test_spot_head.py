@@ -5,7 +5,7 @@ from mmdet3d.registry import MODELS
 from mmdet3d.structures import Det3DDataSample
 
 import projects.spot_occ  # noqa: F401
-from projects.spot_occ.models.layers.mask_pooling import class_presence_per_cell
+from projects.spot_occ.models.heads.dn_query_generator import class_presence_per_cell
 from projects.spot_occ.models.utils.sparse_voxels import SparseVoxels
 
 C, K = 24, 4

@@ -24,20 +24,19 @@ from mmengine.model import BaseModule
 from torch import nn
 
 from ..layers.level_memory import LevelMemory, MaskFeatureGrid
-from ..layers.mask_pooling import class_presence_per_cell
 from ..layers.query_guidance import GUIDANCE_POOLINGS, PredictedMaskGuidance
 from ..layers.semantic_inference import semantic_from_sparse_masks
-from ..losses.mask_set_criterion import MaskEmbeddings, gt_object_labels
+from ..losses.mask_set_criterion import MaskEmbeddings
 from ..utils.sparse_voxels import SparseVoxels
-from .dn_query_generator import DNMeta
+from .dn_query_generator import DNQueries
 
 CROSS_ATTN_TYPES = ('spot', 'masked', 'dense')
 DEFAULT_GUIDANCE = dict(spot='predicted', masked='predicted', dense='none')
 DEFAULT_GUIDANCE_POOLING = dict(spot='mean', masked='max', dense='max')
-Predictions = Tuple[List[torch.Tensor], List[List[torch.Tensor]], Optional[DNMeta]]
-# S class logits (B, L, K + 1), S mask embeddings (B, L, C), S lists of B mask logits or None, meta
+Predictions = Tuple[List[torch.Tensor], List[List[torch.Tensor]], Optional[DNQueries]]
+# S class logits (B, L, K + 1), S mask embeddings (B, L, C), S lists of B mask logits or None, DN
 Decoded = Tuple[List[torch.Tensor], List[torch.Tensor], List[Optional[List[torch.Tensor]]],
-                Optional[DNMeta]]
+                Optional[DNQueries]]
 KeyMask = Union[None, torch.Tensor, List[torch.Tensor]]
 
 
@@ -216,13 +215,12 @@ class SPOTHead(BaseModule):
 
     def _key_mask(self, layer_index: int, guidance: Optional[PredictedMaskGuidance],
                   embed: torch.Tensor, masks: Optional[List[torch.Tensor]], memory: LevelMemory,
-                  dn_guide: Optional[torch.Tensor]) -> KeyMask:
+                  dn: Optional[DNQueries]) -> KeyMask:
         """Cross-attention mask of one layer (``True`` = may attend), or None (all allowed):
         SPOT reads B (L, N_b) masks over the level's active voxels, the dense baselines a
         (B, L, G) mask over its cells."""
         level = layer_index % self.num_levels
-        if dn_guide is not None and not self.dn_generator.guides_layer(layer_index):
-            dn_guide = None
+        dn_guide = None if dn is None else dn.guidance(layer_index, level)
         if guidance is None and dn_guide is None:
             return None
         rows = self.cross_attn_type == 'spot'
@@ -245,20 +243,13 @@ class SPOTHead(BaseModule):
             out.append(torch.cat((dn_rows, matching)))
         return out
 
-    def _dn_inputs(self, batch_data_samples, memories: List[LevelMemory]):
-        """DN queries, self-attention mask, meta and per-level guidance (training only)."""
+    def _dn_queries(self, batch_data_samples, memories: List[LevelMemory]) -> DNQueries:
+        """DN queries of the batch with their masks and targets (training only)."""
         if batch_data_samples is None:
             raise ValueError('spot_head.py: DN training needs batch_data_samples with gt_occ')
-        gts = [sample.gt_occ.to(memories[0].feats.device) for sample in batch_data_samples]
-        labels = [gt_object_labels(gt, self.num_classes) for gt in gts]
-        queries, attn_mask, meta = self.dn_generator(labels, self.num_queries, self.num_heads)
-        guides = [
-            self.dn_generator.guidance_masks([
-                class_presence_per_cell(gt, lab, memory.spatial_shape)
-                for gt, lab in zip(gts, labels)
-            ], meta) for memory in memories
-        ]
-        return queries, attn_mask, meta, guides
+        return self.dn_generator([sample.gt_occ for sample in batch_data_samples],
+                                 [memory.spatial_shape for memory in memories], self.num_queries,
+                                 self.num_heads)
 
     def _needed_sets(self, guidance: Optional[PredictedMaskGuidance], for_loss: bool) -> List[bool]:
         """Which of the S prediction sets need mask logits on the mask-feature voxels. The loss
@@ -276,11 +267,12 @@ class SPOTHead(BaseModule):
         batch = grid.batch_size
         query = self.query_feat.weight[None].expand(batch, -1, -1)  # (B, Q, C)
         query_pos = self.query_embed.weight[None].expand(batch, -1, -1)
-        self_attn_mask, meta, guides = None, None, [None] * self.num_levels
+        self_attn_mask, dn = None, None
         if self.training and self.dn_generator is not None:
-            dn_query, self_attn_mask, meta, guides = self._dn_inputs(batch_data_samples, memories)
-            query = torch.cat((dn_query, query), dim=1)  # (B, L, C)
-            query_pos = torch.cat((torch.zeros_like(dn_query), query_pos), dim=1)
+            dn = self._dn_queries(batch_data_samples, memories)
+            self_attn_mask = dn.self_attn_mask
+            query = torch.cat((dn.queries, query), dim=1)  # (B, L, C)
+            query_pos = torch.cat((torch.zeros_like(dn.queries), query_pos), dim=1)
         guidance = self._guidance(grid, memories)
         needed = self._needed_sets(guidance, for_loss)
         keep_all = (self.training and not for_loss) or self.test_cfg['return_layer_masks']
@@ -288,7 +280,7 @@ class SPOTHead(BaseModule):
         all_cls, all_embeds, all_masks = [cls_scores], [embed], [masks]
         for i, layer in enumerate(self.layers):
             level = i % self.num_levels
-            key_mask = self._key_mask(i, guidance, embed, masks, memories[level], guides[level])
+            key_mask = self._key_mask(i, guidance, embed, masks, memories[level], dn)
             query = layer(query, query_pos, memories[level], key_mask, self_attn_mask)
             if not keep_all:  # a set's masks are only needed by the next layer
                 all_masks[-1] = None
@@ -296,7 +288,7 @@ class SPOTHead(BaseModule):
             all_cls.append(cls_scores)
             all_embeds.append(embed)
             all_masks.append(masks)
-        return all_cls, all_embeds, all_masks, meta
+        return all_cls, all_embeds, all_masks, dn
 
     def forward(self,
                 levels: Sequence[SparseVoxels],
@@ -312,23 +304,22 @@ class SPOTHead(BaseModule):
         Returns:
             tuple: S class logits (B, L, K + 1); S lists of B mask logits (L, V_b) (at
             inference None except the last set, unless ``test_cfg.return_layer_masks``);
-            :class:`DNMeta` or None. DN queries come first.
+            :class:`DNQueries` or None. DN queries come first.
         """
         memories, grid = self._prepare(levels, mask_features)
-        all_cls, _, all_masks, meta = self._decode(memories, grid, batch_data_samples)
-        return all_cls, all_masks, meta
+        all_cls, _, all_masks, dn = self._decode(memories, grid, batch_data_samples)
+        return all_cls, all_masks, dn
 
     # ----------------------------------------------------------------------- train / test
     def loss(self, levels: Sequence[SparseVoxels], mask_features: SparseVoxels,
              batch_data_samples) -> Dict[str, torch.Tensor]:
         """Forward + :meth:`loss_by_feat`."""
         memories, grid = self._prepare(levels, mask_features)
-        all_cls, all_embeds, _, meta = self._decode(
-            memories, grid, batch_data_samples, for_loss=True)
-        return self.loss_by_feat(all_cls, all_embeds, meta, grid, batch_data_samples)
+        all_cls, all_embeds, _, dn = self._decode(memories, grid, batch_data_samples, for_loss=True)
+        return self.loss_by_feat(all_cls, all_embeds, dn, grid, batch_data_samples)
 
     def loss_by_feat(self, all_cls: List[torch.Tensor], all_embeds: List[torch.Tensor],
-                     meta: Optional[DNMeta], grid: MaskFeatureGrid,
+                     dn: Optional[DNQueries], grid: MaskFeatureGrid,
                      batch_data_samples) -> Dict[str, torch.Tensor]:
         """Matching (and DN) losses of every prediction set, equally weighted.
 
@@ -343,27 +334,27 @@ class SPOTHead(BaseModule):
                 sample.gt_occ.to(grid.feats.device), grid.coords[grid.rows(b)], grid.spatial_shape,
                 grid.feats[grid.rows(b)]) for b, sample in enumerate(batch_data_samples)
         ]
-        num_dn = 0 if meta is None else meta.num_queries
+        num_dn = 0 if dn is None else dn.num_queries
         losses = {}
         for i, (cls_scores, embeds) in enumerate(zip(all_cls, all_embeds)):
             prefix = '' if i == len(all_cls) - 1 else f'd{i}.'
             matched = self.criterion(cls_scores[:, num_dn:],
                                      [MaskEmbeddings(e[num_dn:]) for e in embeds], targets)
             losses.update({prefix + k: v for k, v in matched.items()})
-            if meta is not None and (self.dn_loss_layers == 'all' or i == 0):
+            if dn is not None and (self.dn_loss_layers == 'all' or i == 0):
                 losses.update({
                     prefix + 'dn_' + k: v
-                    for k, v in self._dn_losses(cls_scores, embeds, meta, targets).items()
+                    for k, v in self._dn_losses(cls_scores, embeds, dn, targets).items()
                 })
         return losses
 
-    def _dn_losses(self, cls_scores, embeds, meta: DNMeta, targets) -> Dict[str, torch.Tensor]:
-        num_dn = meta.num_queries
+    def _dn_losses(self, cls_scores, embeds, dn: DNQueries, targets) -> Dict[str, torch.Tensor]:
+        num_dn = dn.num_queries
         if num_dn == 0:  # no GT object in the batch: keep the DN embedding in the graph
-            zero = cls_scores.sum() * 0.0 + self.dn_generator.label_embedding.weight.sum() * 0.0
+            zero = cls_scores.sum() * 0.0 + dn.queries.sum() * 0.0
             return dict(loss_cls=zero, loss_mask=zero, loss_dice=zero)
         return self.criterion(cls_scores[:, :num_dn], [MaskEmbeddings(e[:num_dn]) for e in embeds],
-                              targets, meta.assignments(), meta.valid)
+                              targets, dn.assignments(), dn.valid)
 
     def predict(self, levels: Sequence[SparseVoxels], mask_features: SparseVoxels,
                 batch_data_samples) -> List[torch.Tensor]:

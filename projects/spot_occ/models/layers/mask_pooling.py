@@ -1,4 +1,4 @@
-"""Binary masks moved between grids: max-pooling onto a decoder level; layer-wise mean IoU.
+"""Binary masks moved between grids: max-pooling onto a decoder level.
 
 Glossary: R mask rows (queries or GT objects), V active voxels of the source grid,
 G = X * Y * Z cells of the target level, L prediction layers, Q queries.
@@ -6,7 +6,6 @@ A source cell ``i`` lies in level cell ``i // f`` per axis, with the integer fac
 ``f = X_src / X_level`` taken from x and checked on every axis (``ceil(size_src / f) ==
 size_level``): the stride-2 sparse-conv hierarchy, e.g. z 10 -> 5 -> 3 -> 2 (f = 2, 4, 8).
 """
-import math
 from typing import Sequence
 
 import torch
@@ -46,27 +45,3 @@ def pool_masks_to_level(masks: torch.Tensor, cell_index: torch.Tensor,
     pooled = masks.new_zeros(masks.shape[0], num_cells, dtype=torch.uint8)
     index = cell_index[None].expand(masks.shape[0], -1)
     return pooled.scatter_reduce_(1, index, masks.to(torch.uint8), 'amax').bool()
-
-
-def class_presence_per_cell(gt_occ: torch.Tensor, labels: torch.Tensor,
-                            level_shape: Sequence[int]) -> torch.Tensor:
-    """GT class masks max-pooled onto a level grid (255 ignored).
-
-    Args:
-        gt_occ (torch.Tensor): (X, Y, Z) uint8 labels at GT resolution.
-        labels (torch.Tensor): (R,) long classes to report.
-        level_shape (Sequence[int]): level grid.
-
-    Returns:
-        torch.Tensor: (R, G) bool, ``True`` where a voxel of class ``labels[r]`` falls.
-    """
-    factor = pooling_factor(gt_occ.shape, level_shape)
-    axes = [torch.arange(s, device=gt_occ.device) // factor for s in gt_occ.shape]
-    cell = linear_index((axes[0][:, None, None], axes[1][None, :, None], axes[2][None, None, :]),
-                        level_shape)  # (X, Y, Z)
-    valid = gt_occ != 255
-    num_cells = math.prod(int(s) for s in level_shape)
-    key = cell[valid] * 256 + gt_occ[valid].long()
-    present = torch.zeros(num_cells * 256, dtype=torch.bool, device=gt_occ.device)
-    present[key] = True
-    return present.view(num_cells, 256)[:, labels].t()

@@ -4,8 +4,9 @@ Glossary: B batch, Q queries, K classes (empty included; logits K + 1, "no objec
 V_b active mask-grid voxels of sample b, G_b GT objects (one per class present), M matched
 pairs, P points per mask, P_c candidate points, P_m matching points.
 
-GT objects are one binary mask per class present (255 excluded, empty included). Masks are
-compared on GT voxels drawn per sample, once per loss call (shared by all prediction sets):
+GT objects are one binary mask per class present (255 excluded, empty included;
+``gt_object_labels``, shared with the DN queries). Masks are compared on GT voxels drawn per
+sample, once per loss call (shared by all prediction sets):
 - matching: ``num_matching_points`` uniform valid voxels;
 - loss: ``oversample_ratio * num_points`` candidates drawn from valid voxels with class
   weights ``((1 / f_c) / min(1 / f)) ** 0.25`` (uniform without ``class_frequencies``); per
@@ -31,6 +32,7 @@ from mmdet.utils import reduce_mean
 from mmengine.structures import InstanceData
 from torch import nn
 
+from ..heads.dn_query_generator import gt_object_labels
 from ..layers.sparse_trilinear import dense_index_grid, interpolate_sparse, trilinear_corners
 from .point_sampling import class_point_weights, gt_voxels_to_grid_points, sample_valid_voxels
 
@@ -66,15 +68,6 @@ class SampleTargets:
     matching: PointSet
     candidates: PointSet
     uniform: PointSet
-
-
-def gt_object_labels(gt_occ: torch.Tensor, num_classes: int) -> torch.Tensor:
-    """(G,) long sorted classes present in ``gt_occ`` (255 excluded)."""
-    labels = torch.unique(gt_occ[gt_occ != 255]).long()
-    if labels.numel() and labels.max() >= num_classes:
-        raise ValueError(f'mask_set_criterion.py: GT label {int(labels.max())} >= num_classes '
-                         f'{num_classes}')
-    return labels
 
 
 @MODELS.register_module()
