@@ -1,4 +1,5 @@
-"""Predicted-mask guidance: both pooling rules against brute force over the full mask logits."""
+"""Predicted-mask guidance: both pooling rules against brute force over the full mask logits, in
+the one key-mask layout (all cells for the dense baselines, active voxels for SPOT)."""
 import pytest
 import torch
 
@@ -51,7 +52,7 @@ def test_pooling_rules_equal_brute_force(pooling, reduce, grids):
     assert guidance.needs_masks == (pooling == 'max')
     for level, memory in enumerate(memories):
         expected = _brute_force(grid, memory, masks, reduce)
-        got = guidance.key_mask(level, embed, masks if pooling == 'max' else None)
+        got = torch.stack(guidance.key_mask(level, embed, masks if pooling == 'max' else None))
         assert got.shape == (2, L, memory.num_cells)
         assert torch.equal(got, expected)
         assert expected.any() and not expected.all()  # the check can fail
@@ -59,16 +60,19 @@ def test_pooling_rules_equal_brute_force(pooling, reduce, grids):
 
 def test_mean_rule_on_active_cells_only():
     grid, memories, embed, masks = _setup()
-    everywhere = PredictedMaskGuidance('mean', grid, memories)
-    active_only = PredictedMaskGuidance('mean', grid, memories, active_cells_only=True)
+    everywhere = PredictedMaskGuidance('mean', grid, memories, 'all_cells')
+    active_only = PredictedMaskGuidance('mean', grid, memories, 'active_voxels')
     for level, memory in enumerate(memories):
         full = everywhere.key_mask(level, embed, None)
-        part = active_only.key_mask(level, embed, None)
+        rows = active_only.key_mask(level, embed, None)  # B (L, V_b) over the active voxels
         for b in range(2):
+            cells = memory.cell_index()[memory.rows(b)]
+            part = torch.zeros(L, memory.num_cells, dtype=torch.bool)
+            part[:, cells] = rows[b]
             active = torch.zeros(memory.num_cells, dtype=torch.bool)
-            active[memory.cell_index()[memory.rows(b)]] = True
-            assert torch.equal(part[b][:, active], full[b][:, active])
-            assert not part[b][:, ~active].any()
+            active[cells] = True
+            assert torch.equal(part[:, active], full[b][:, active])
+            assert not part[:, ~active].any()
 
 
 def test_max_rule_needs_the_masks_and_bad_pooling_raises():
@@ -79,21 +83,22 @@ def test_max_rule_needs_the_masks_and_bad_pooling_raises():
         PredictedMaskGuidance('sum', grid, memories)
 
 
-@pytest.mark.parametrize('pooling,active_cells_only', [('max', False), ('mean', False),
-                                                       ('mean', True)])
-def test_row_masks_are_the_dense_masks_at_the_active_voxels(pooling, active_cells_only):
+@pytest.mark.parametrize('pooling', ['max', 'mean'])
+def test_active_voxel_masks_are_the_all_cell_masks_at_the_active_voxels(pooling):
     grid, memories, embed, masks = _setup()
     grid = MaskFeatureGrid.from_voxels(_voxels(NESTED[0], 25, 2, seed=3))  # sparse
     masks = [embed[b] @ grid.feats[grid.rows(b)].t() for b in range(2)]
-    guidance = PredictedMaskGuidance(pooling, grid, memories, active_cells_only)
+    all_cells = PredictedMaskGuidance(pooling, grid, memories, 'all_cells')
+    active_voxels = PredictedMaskGuidance(pooling, grid, memories, 'active_voxels')
     empty_active_cells = 0
     for level, memory in enumerate(memories):
-        dense = guidance.key_mask(level, embed, masks)
-        rows = guidance.row_masks(level, embed, masks)
+        dense = all_cells.key_mask(level, embed, masks)
+        rows = active_voxels.key_mask(level, embed, masks)
         occupied = _brute_force(grid, memory, masks, lambda x: x.amax(-1) * 0).any(1)  # (B, G)
         for b in range(2):
             cells = memory.cell_index()[memory.rows(b)]
             assert rows[b].shape == (L, cells.numel())
             assert torch.equal(rows[b], dense[b][:, cells])
+            assert not rows[b][:, ~occupied[b, cells]].any()
             empty_active_cells += int((~occupied[b, cells]).sum())
     assert empty_active_cells > 0  # some active voxels hold no mask-grid voxel: never allowed

@@ -15,7 +15,7 @@ and for DN queries from their GT masks (see ``DNQueryGenerator``). At inference 
 runs only where needed: the last set, plus every set when ``'max'`` guidance or
 ``return_layer_masks`` needs it.
 """
-from typing import Dict, List, Optional, Sequence, Tuple, Union
+from typing import Dict, List, Optional, Sequence, Tuple
 
 import torch
 from mmdet3d.registry import MODELS
@@ -23,6 +23,7 @@ from mmdet.models.layers.transformer import MLP
 from mmengine.model import BaseModule
 from torch import nn
 
+from ..layers.decoder_guidance import DecoderGuidance
 from ..layers.level_memory import LevelMemory, MaskFeatureGrid
 from ..layers.query_guidance import GUIDANCE_POOLINGS, PredictedMaskGuidance
 from ..layers.semantic_inference import semantic_from_sparse_masks
@@ -37,7 +38,6 @@ Predictions = Tuple[List[torch.Tensor], List[List[torch.Tensor]], Optional[DNQue
 # S class logits (B, L, K + 1), S mask embeddings (B, L, C), S lists of B mask logits or None, DN
 Decoded = Tuple[List[torch.Tensor], List[torch.Tensor], List[Optional[List[torch.Tensor]]],
                 Optional[DNQueries]]
-KeyMask = Union[None, torch.Tensor, List[torch.Tensor]]
 
 
 @MODELS.register_module()
@@ -206,42 +206,12 @@ class SPOTHead(BaseModule):
         ]
         return cls_scores, embed, masks
 
-    def _guidance(self, grid: MaskFeatureGrid,
-                  memories: List[LevelMemory]) -> Optional[PredictedMaskGuidance]:
-        if self.query_guidance != 'predicted':
-            return None
-        return PredictedMaskGuidance(
-            self.guidance_pooling, grid, memories, active_cells_only=self.cross_attn_type == 'spot')
-
-    def _key_mask(self, layer_index: int, guidance: Optional[PredictedMaskGuidance],
-                  embed: torch.Tensor, masks: Optional[List[torch.Tensor]], memory: LevelMemory,
-                  dn: Optional[DNQueries]) -> KeyMask:
-        """Cross-attention mask of one layer (``True`` = may attend), or None (all allowed):
-        SPOT reads B (L, N_b) masks over the level's active voxels, the dense baselines a
-        (B, L, G) mask over its cells."""
-        level = layer_index % self.num_levels
-        dn_guide = None if dn is None else dn.guidance(layer_index, level)
-        if guidance is None and dn_guide is None:
-            return None
-        rows = self.cross_attn_type == 'spot'
-        if guidance is not None:
-            predicted = (guidance.row_masks if rows else guidance.key_mask)(level, embed, masks)
-        if dn_guide is None:
-            return predicted
-        num_dn = dn_guide.shape[1]
-        if not rows:
-            if guidance is None:
-                predicted = dn_guide.new_ones(dn_guide.shape[0], embed.shape[1], memory.num_cells)
-            return torch.cat((dn_guide, predicted[:, num_dn:]), dim=1)
-        cells = memory.cell_index()
-        out = []
-        for b in range(memory.batch_size):
-            dn_rows = dn_guide[b][:, cells[memory.rows(b)]]  # (D, N_b)
-            matching = (
-                predicted[b][num_dn:] if guidance is not None else dn_rows.new_ones(
-                    embed.shape[1] - num_dn, dn_rows.shape[1]))
-            out.append(torch.cat((dn_rows, matching)))
-        return out
+    def _guidance(self, memories: List[LevelMemory], grid: MaskFeatureGrid,
+                  dn: Optional[DNQueries]) -> DecoderGuidance:
+        key_set = self.layers[0].cross_attn.key_set
+        predicted = None if self.query_guidance != 'predicted' else PredictedMaskGuidance(
+            self.guidance_pooling, grid, memories, key_set)
+        return DecoderGuidance(memories, key_set, predicted, dn)
 
     def _dn_queries(self, batch_data_samples, memories: List[LevelMemory]) -> DNQueries:
         """DN queries of the batch with their masks and targets (training only)."""
@@ -251,11 +221,11 @@ class SPOTHead(BaseModule):
                                  [memory.spatial_shape for memory in memories], self.num_queries,
                                  self.num_heads)
 
-    def _needed_sets(self, guidance: Optional[PredictedMaskGuidance], for_loss: bool) -> List[bool]:
+    def _needed_sets(self, guidance: DecoderGuidance, for_loss: bool) -> List[bool]:
         """Which of the S prediction sets need mask logits on the mask-feature voxels. The loss
         reads masks at its points from the mask embeddings, so only guidance needs them there."""
         num_sets = len(self.layers) + 1
-        every = ((self.training and not for_loss) or (guidance is not None and guidance.needs_masks)
+        every = ((self.training and not for_loss) or guidance.needs_masks
                  or self.test_cfg['return_layer_masks'])
         return [every or (i == num_sets - 1 and not for_loss) for i in range(num_sets)]
 
@@ -273,14 +243,14 @@ class SPOTHead(BaseModule):
             self_attn_mask = dn.self_attn_mask
             query = torch.cat((dn.queries, query), dim=1)  # (B, L, C)
             query_pos = torch.cat((torch.zeros_like(dn.queries), query_pos), dim=1)
-        guidance = self._guidance(grid, memories)
+        guidance = self._guidance(memories, grid, dn)
         needed = self._needed_sets(guidance, for_loss)
         keep_all = (self.training and not for_loss) or self.test_cfg['return_layer_masks']
         cls_scores, embed, masks = self._predict_set(query, grid, needed[0])
         all_cls, all_embeds, all_masks = [cls_scores], [embed], [masks]
         for i, layer in enumerate(self.layers):
             level = i % self.num_levels
-            key_mask = self._key_mask(i, guidance, embed, masks, memories[level], dn)
+            key_mask = guidance.key_mask(i, embed, masks)
             query = layer(query, query_pos, memories[level], key_mask, self_attn_mask)
             if not keep_all:  # a set's masks are only needed by the next layer
                 all_masks[-1] = None

@@ -1,15 +1,23 @@
 """Keys of one decoder level: the active voxels of one pyramid level, sorted by sample.
 
-Glossary: B batch, V active voxels of the level (whole batch), C channels,
-G = X * Y * Z cells of the level's dense grid.
+Glossary: B batch, V active voxels of the level (whole batch), V_b those of sample b, C
+channels, G = X * Y * Z cells of the level's dense grid, L queries, N_b keys of sample b.
+
+Key masks have one layout for every cross-attention: B bool tensors (L, N_b), ``True`` = may
+attend, column j for key j of sample b. Which cells are the keys is the cross-attention's
+``key_set`` (:meth:`LevelMemory.key_cells`): ``'active_voxels'``, the sample's active voxels
+in row order (SPOT: N_b = V_b, nothing dense), or ``'all_cells'``, every cell of the grid in
+linear order (the dense baselines, which densify the level themselves: N_b = G).
 """
 from dataclasses import dataclass
-from typing import List, Tuple
+from typing import List, Optional, Tuple
 
 import torch
 
 from ..utils.sparse_voxels import SparseVoxels, linear_index
 from .position_encoding import sine_position_encoding_3d
+
+KEY_SETS = ('active_voxels', 'all_cells')
 
 
 def sort_by_batch(voxels: SparseVoxels) -> Tuple[torch.Tensor, torch.Tensor, List[int]]:
@@ -85,6 +93,20 @@ class LevelMemory:
     def cell_index(self) -> torch.Tensor:
         """(V,) flat cell index of every active voxel within its sample's grid."""
         return linear_index(self.coords, self.spatial_shape)
+
+    def key_cells(self, batch_idx: int, key_set: str) -> Optional[torch.Tensor]:
+        """(N_b,) long cells of the keys of sample ``batch_idx`` (module docstring): its active
+        voxels' cells for ``'active_voxels'``, None (every cell, in order) for ``'all_cells'``."""
+        if key_set not in KEY_SETS:
+            raise ValueError(f'level_memory.py: key_set must be one of {KEY_SETS}, got '
+                             f'{key_set!r}')
+        return self.cell_index()[self.rows(batch_idx)] if key_set == 'active_voxels' else None
+
+    def num_keys(self, batch_idx: int, key_set: str) -> int:
+        """N_b of :meth:`key_cells`."""
+        if key_set == 'all_cells':
+            return self.num_cells
+        return self.offsets[batch_idx + 1] - self.offsets[batch_idx]
 
     def batch_index(self) -> torch.Tensor:
         """(V,) long sample index of every row."""

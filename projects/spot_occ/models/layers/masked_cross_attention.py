@@ -2,7 +2,7 @@
 
 Glossary: B batch, Q queries, G = X * Y * Z cells of the level's dense grid, C channels.
 """
-from typing import Optional
+from typing import Optional, Sequence
 
 import torch
 from mmdet3d.registry import MODELS
@@ -40,6 +40,8 @@ class MaskedCrossAttention(nn.Module):
         dropout (float): dropout on attention weights and output. Defaults to 0.0.
     """
 
+    key_set = 'all_cells'  # key masks are over every cell of the level grid (level_memory)
+
     def __init__(self,
                  *,
                  embed_dims: int = 192,
@@ -56,14 +58,15 @@ class MaskedCrossAttention(nn.Module):
                 query: torch.Tensor,
                 query_pos: torch.Tensor,
                 memory: LevelMemory,
-                key_mask: Optional[torch.Tensor] = None) -> torch.Tensor:
+                key_mask: Optional[Sequence[torch.Tensor]] = None) -> torch.Tensor:
         """Attend.
 
         Args:
             query (torch.Tensor): (B, Q, C).
             query_pos (torch.Tensor): (B, Q, C).
             memory (LevelMemory): the level's active voxels (densified here).
-            key_mask (torch.Tensor, optional): (B, Q, G) bool, ``True`` = may attend.
+            key_mask (Sequence[torch.Tensor], optional): B (Q, G) bool over every cell of the
+                level in linear order, ``True`` = may attend.
 
         Returns:
             torch.Tensor: (B, Q, C).
@@ -74,7 +77,7 @@ class MaskedCrossAttention(nn.Module):
             self.num_pos_feats)  # (G, C)
         attn_mask = None
         if key_mask is not None:
-            blocked = ~unblock_empty_rows(key_mask)  # (B, Q, G)
+            blocked = ~unblock_empty_rows(torch.stack(list(key_mask)))  # (B, Q, G)
             attn_mask = blocked.repeat_interleave(self.num_heads, dim=0)  # (B * H, Q, G)
         out, _ = self.attn(
             query + query_pos,

@@ -1,10 +1,10 @@
 """SPOT cross-attention: top-rho prototype selection + gated query refinement (paper III-A).
 
-Glossary: B batch, Q queries, N active voxels of one sample at this level, G cells of the
-level's dense grid, H heads, D = C / H head channels, C embed channels.
+Glossary: B batch, Q queries, N active voxels of one sample at this level, H heads,
+D = C / H head channels, C embed channels.
 """
 import math
-from typing import Optional, Sequence, Union
+from typing import Optional, Sequence
 
 import torch
 from einops import rearrange
@@ -37,6 +37,8 @@ class SPOTCrossAttention(nn.Module):
         chunk_size (int, optional): keys scored at once during selection. Defaults to 16384.
         dropout (float): dropout on ``o``. Defaults to 0.0.
     """
+
+    key_set = 'active_voxels'  # key masks are over each sample's active voxels (level_memory)
 
     def __init__(self,
                  *,
@@ -123,30 +125,23 @@ class SPOTCrossAttention(nn.Module):
                 query: torch.Tensor,
                 query_pos: torch.Tensor,
                 memory: LevelMemory,
-                key_mask: Union[None, torch.Tensor, Sequence[torch.Tensor]] = None) -> torch.Tensor:
+                key_mask: Optional[Sequence[torch.Tensor]] = None) -> torch.Tensor:
         """Batch loop (samples have different numbers of active voxels).
 
         Args:
             query (torch.Tensor): (B, Q, C).
             query_pos (torch.Tensor): (B, Q, C).
             memory (LevelMemory): the level's active voxels.
-            key_mask (torch.Tensor | Sequence[torch.Tensor], optional): ``True`` = selectable;
-                (B, Q, G) bool over the level's dense cells, or B (Q, N_b) bool over its
-                active voxels (the rows of ``memory``). Defaults to None.
+            key_mask (Sequence[torch.Tensor], optional): B (Q, N_b) bool over the sample's
+                active voxels (the rows of ``memory``), ``True`` = selectable. Defaults to None.
 
         Returns:
             torch.Tensor: (B, Q, C).
         """
-        dense_mask = isinstance(key_mask, torch.Tensor)
-        cell_index = memory.cell_index() if dense_mask else None
         outputs = []
         for b in range(query.shape[0]):
             rows = memory.rows(b)
-            if key_mask is None:
-                mask_b = None
-            else:
-                mask_b = key_mask[b][:, cell_index[rows]] if dense_mask else key_mask[b]  # (Q, N)
             outputs.append(
                 self.attend_single(query[b], query_pos[b], memory.feats[rows], memory.pos[rows],
-                                   mask_b))
+                                   None if key_mask is None else key_mask[b]))
         return torch.stack(outputs)

@@ -1,8 +1,9 @@
 """Post-norm decoder layer: cross-attn -> LN -> self-attn -> LN -> FFN -> LN.
 
-Glossary: B batch, Q queries (DN + matching), G cells of the level grid, H heads, C channels.
+Glossary: B batch, Q queries (DN + matching), N_b keys of sample b at the level, H heads,
+C channels.
 """
-from typing import Optional
+from typing import Optional, Sequence
 
 import torch
 from mmcv.cnn.bricks.transformer import FFN
@@ -50,7 +51,7 @@ class SPOTDecoderLayer(nn.Module):
                 query: torch.Tensor,
                 query_pos: torch.Tensor,
                 memory: LevelMemory,
-                key_mask: Optional[torch.Tensor] = None,
+                key_mask: Optional[Sequence[torch.Tensor]] = None,
                 self_attn_mask: Optional[torch.Tensor] = None) -> torch.Tensor:
         """Refine queries.
 
@@ -58,7 +59,9 @@ class SPOTDecoderLayer(nn.Module):
             query (torch.Tensor): (B, Q, C).
             query_pos (torch.Tensor): (B, Q, C).
             memory (LevelMemory): keys of this layer's level.
-            key_mask (torch.Tensor, optional): (B, Q, G) bool, ``True`` = may attend.
+            key_mask (Sequence[torch.Tensor], optional): B (Q, N_b) bool over the keys of the
+                cross-attention's ``key_set`` (layout of :mod:`.level_memory`), ``True`` = may
+                attend.
             self_attn_mask (torch.Tensor, optional): (B * H, Q, Q) bool, ``True`` = blocked
                 (``nn.MultiheadAttention`` convention).
 
