@@ -2,7 +2,7 @@
 
 Glossary: B batch, Q matching queries, D DN queries, L = D + Q decoder queries, C channels,
 K classes (empty included; K + 1 class logits, "no object" last), V_b active voxels of sample
-b on the mask-feature grid, G cells of a level's dense grid, S = num_layers + 1 prediction sets.
+b on the mask-feature grid, S = num_layers + 1 prediction sets.
 
 Layer i reads level ``i % num_levels`` (coarse to fine). Predictions (class logits, and mask
 logits = MLP(query) . mask-feature voxel features) are made before the first layer and after
@@ -11,8 +11,9 @@ previous prediction set for matching queries when ``query_guidance='predicted'``
 SparseOcc's masked attention), pooled to the level by ``guidance_pooling`` (see
 ``PredictedMaskGuidance``: ``'mean'``, Mask2Former's linear downsampling, is computed from
 mean-pooled features without the full-resolution masks; ``'max'``, SparseOcc's, needs them),
-and for DN queries from their GT masks (see ``DNQueryGenerator``). At inference the mask head
-runs only where needed: the last set, plus every set when ``'max'`` guidance or
+and for DN queries from their GT masks (see ``DNQueryGenerator``); ``DecoderGuidance`` joins
+the two per layer, in the one key-mask layout of ``layers/level_memory.py``. At inference the
+mask head runs only where needed: the last set, plus every set when ``'max'`` guidance or
 ``return_layer_masks`` needs it.
 """
 from typing import Dict, List, Optional, Sequence, Tuple
@@ -24,7 +25,7 @@ from mmengine.model import BaseModule
 from torch import nn
 
 from ..layers.decoder_guidance import DecoderGuidance
-from ..layers.level_memory import LevelMemory, MaskFeatureGrid
+from ..layers.level_memory import LevelMemory, MaskFeatureGrid, decoder_memories
 from ..layers.query_guidance import GUIDANCE_POOLINGS, PredictedMaskGuidance
 from ..layers.semantic_inference import semantic_from_sparse_masks
 from ..losses.mask_set_criterion import MaskEmbeddings
@@ -38,6 +39,70 @@ Predictions = Tuple[List[torch.Tensor], List[List[torch.Tensor]], Optional[DNQue
 # S class logits (B, L, K + 1), S mask embeddings (B, L, C), S lists of B mask logits or None, DN
 Decoded = Tuple[List[torch.Tensor], List[torch.Tensor], List[Optional[List[torch.Tensor]]],
                 Optional[DNQueries]]
+QUERY_GUIDANCES = dict(spot=('predicted', 'none'), masked=('predicted', ), dense=('none', ))
+TEST_CFG = dict(return_layer_masks=False, predict_chunk_size=65536)
+
+
+def head_settings(cross_attn_type: str, query_guidance: Optional[str],
+                  guidance_pooling: Optional[str], dn_loss_layers: str, train_cfg: Optional[dict],
+                  test_cfg: Optional[dict]) -> Tuple[str, str, dict]:
+    """``query_guidance``, ``guidance_pooling`` and ``test_cfg`` of :class:`SPOTHead` with the
+    defaults filled in; a ValueError naming this file for an argument it cannot use."""
+    if cross_attn_type not in CROSS_ATTN_TYPES:
+        raise ValueError(f'spot_head.py: cross_attn_type must be one of {CROSS_ATTN_TYPES}, '
+                         f'got {cross_attn_type!r}')
+    allowed = QUERY_GUIDANCES[cross_attn_type]
+    if query_guidance is not None and query_guidance not in allowed:
+        raise ValueError(f'spot_head.py: query_guidance={query_guidance!r} is not valid for '
+                         f'cross_attn_type={cross_attn_type!r}; use one of {allowed}')
+    if guidance_pooling is not None and guidance_pooling not in GUIDANCE_POOLINGS:
+        raise ValueError(f'spot_head.py: guidance_pooling must be one of {GUIDANCE_POOLINGS}, '
+                         f'got {guidance_pooling!r}')
+    if dn_loss_layers not in ('all', 'first'):
+        raise ValueError(f"spot_head.py: dn_loss_layers must be 'all' or 'first', got "
+                         f'{dn_loss_layers!r}')
+    if train_cfg:
+        raise ValueError(f'spot_head.py: train_cfg takes no keys, got {dict(train_cfg)}')
+    unknown = set(test_cfg or {}) - set(TEST_CFG)
+    if unknown:
+        raise ValueError(f'spot_head.py: unknown test_cfg keys {sorted(unknown)}')
+    guidance = query_guidance or DEFAULT_GUIDANCE[cross_attn_type]
+    pooling = guidance_pooling or DEFAULT_GUIDANCE_POOLING[cross_attn_type]
+    return guidance, pooling, dict(TEST_CFG, **(test_cfg or {}))
+
+
+def decoder_layer_cfg(cross_attn_type: str, embed_dims: int, num_heads: int, ffn_dims: int,
+                      dropout: float, num_pos_feats: int, topk_ratio: float, min_k: int,
+                      softmax_scale: str, chunk_size: Optional[int]) -> dict:
+    """Config of a decoder layer (arguments as :class:`SPOTHead`'s), whose cross-attention is
+    SPOT's prototype selection (paper sec. III-A) or the masked / dense baselines' attention
+    over every cell."""
+    layer = dict(
+        type='SPOTDecoderLayer',
+        embed_dims=embed_dims,
+        num_heads=num_heads,
+        ffn_dims=ffn_dims,
+        dropout=dropout)
+    if cross_attn_type == 'spot':
+        return dict(
+            layer,
+            cross_attn=dict(
+                type='SPOTCrossAttention',
+                embed_dims=embed_dims,
+                num_heads=num_heads,
+                topk_ratio=topk_ratio,
+                min_k=min_k,
+                softmax_scale=softmax_scale,
+                chunk_size=chunk_size,
+                dropout=dropout))
+    return dict(
+        layer,
+        cross_attn=dict(
+            type='MaskedCrossAttention',
+            embed_dims=embed_dims,
+            num_heads=num_heads,
+            num_pos_feats=num_pos_feats,
+            dropout=dropout))
 
 
 @MODELS.register_module()
@@ -102,8 +167,9 @@ class SPOTHead(BaseModule):
                  test_cfg: Optional[dict] = None,
                  init_cfg: Optional[dict] = None) -> None:
         super().__init__(init_cfg=init_cfg)
-        self._check_args(cross_attn_type, query_guidance, guidance_pooling, dn_loss_layers,
-                         train_cfg, test_cfg)
+        settings = head_settings(cross_attn_type, query_guidance, guidance_pooling, dn_loss_layers,
+                                 train_cfg, test_cfg)
+        self.query_guidance, self.guidance_pooling, self.test_cfg = settings
         self.cross_attn_type = cross_attn_type
         self.num_classes = num_classes
         self.num_queries = num_queries
@@ -111,37 +177,10 @@ class SPOTHead(BaseModule):
         self.num_levels = num_levels
         self.num_pos_feats = num_pos_feats
         self.upsample_factor = upsample_factor
-        self.query_guidance = query_guidance or DEFAULT_GUIDANCE[cross_attn_type]
-        self.guidance_pooling = guidance_pooling or DEFAULT_GUIDANCE_POOLING[cross_attn_type]
         self.dn_loss_layers = dn_loss_layers
-        self.test_cfg = dict(
-            dict(return_layer_masks=False, predict_chunk_size=65536), **(test_cfg or {}))
-        if cross_attn_type == 'spot':
-            cross_attn = dict(
-                type='SPOTCrossAttention',
-                embed_dims=embed_dims,
-                num_heads=num_heads,
-                topk_ratio=topk_ratio,
-                min_k=min_k,
-                softmax_scale=softmax_scale,
-                chunk_size=chunk_size,
-                dropout=dropout)
-        else:
-            cross_attn = dict(
-                type='MaskedCrossAttention',
-                embed_dims=embed_dims,
-                num_heads=num_heads,
-                num_pos_feats=num_pos_feats,
-                dropout=dropout)
-        self.layers = nn.ModuleList(
-            MODELS.build(
-                dict(
-                    type='SPOTDecoderLayer',
-                    cross_attn=cross_attn,
-                    embed_dims=embed_dims,
-                    num_heads=num_heads,
-                    ffn_dims=ffn_dims,
-                    dropout=dropout)) for _ in range(num_layers))
+        layer = decoder_layer_cfg(cross_attn_type, embed_dims, num_heads, ffn_dims, dropout,
+                                  num_pos_feats, topk_ratio, min_k, softmax_scale, chunk_size)
+        self.layers = nn.ModuleList(MODELS.build(layer) for _ in range(num_layers))
         self.query_feat = nn.Embedding(num_queries, embed_dims)
         self.query_embed = nn.Embedding(num_queries, embed_dims)
         self.level_embed = nn.Embedding(num_levels, embed_dims)
@@ -153,44 +192,32 @@ class SPOTHead(BaseModule):
         self.criterion = MODELS.build(
             dict(criterion, num_classes=num_classes, upsample_factor=upsample_factor))
 
-    @staticmethod
-    def _check_args(cross_attn_type, query_guidance, guidance_pooling, dn_loss_layers, train_cfg,
-                    test_cfg):
-        if cross_attn_type not in CROSS_ATTN_TYPES:
-            raise ValueError(f'spot_head.py: cross_attn_type must be one of {CROSS_ATTN_TYPES}, '
-                             f'got {cross_attn_type!r}')
-        allowed = {'spot': ('predicted', 'none'), 'masked': ('predicted', ), 'dense': ('none', )}
-        if query_guidance is not None and query_guidance not in allowed[cross_attn_type]:
-            raise ValueError(f'spot_head.py: query_guidance={query_guidance!r} is not valid for '
-                             f'cross_attn_type={cross_attn_type!r}; use one of '
-                             f'{allowed[cross_attn_type]}')
-        if guidance_pooling is not None and guidance_pooling not in GUIDANCE_POOLINGS:
-            raise ValueError(f'spot_head.py: guidance_pooling must be one of {GUIDANCE_POOLINGS}, '
-                             f'got {guidance_pooling!r}')
-        if dn_loss_layers not in ('all', 'first'):
-            raise ValueError(f"spot_head.py: dn_loss_layers must be 'all' or 'first', got "
-                             f'{dn_loss_layers!r}')
-        if train_cfg:
-            raise ValueError(f'spot_head.py: train_cfg takes no keys, got {dict(train_cfg)}')
-        unknown = set(test_cfg or {}) - {'return_layer_masks', 'predict_chunk_size'}
-        if unknown:
-            raise ValueError(f'spot_head.py: unknown test_cfg keys {sorted(unknown)}')
-
     # ----------------------------------------------------------------------- decoding
     def _prepare(self, levels: Sequence[SparseVoxels],
                  mask_features: SparseVoxels) -> Tuple[List[LevelMemory], MaskFeatureGrid]:
-        if len(levels) != self.num_levels:
-            raise ValueError(f'spot_head.py: expected {self.num_levels} levels (coarse to fine), '
-                             f'got {len(levels)}')
-        for voxels in list(levels) + [mask_features]:
-            if voxels.num_channels != self.query_feat.embedding_dim:
-                raise ValueError(f'spot_head.py: input features have {voxels.num_channels} '
-                                 f'channels, embed_dims is {self.query_feat.embedding_dim}')
-        memories = [
-            LevelMemory.from_voxels(voxels, self.level_embed.weight[i], self.num_pos_feats)
-            for i, voxels in enumerate(levels)
-        ]
-        return memories, MaskFeatureGrid.from_voxels(mask_features)
+        return decoder_memories(levels, mask_features, self.level_embed.weight, self.num_pos_feats)
+
+    def _queries(self, batch_size: int, memories: List[LevelMemory], batch_data_samples):
+        """Decoder queries (B, L, C), their position embeddings (zero for DN) and the
+        :class:`DNQueries` (training with DN; else None and L = Q)."""
+        query = self.query_feat.weight[None].expand(batch_size, -1, -1)  # (B, Q, C)
+        query_pos = self.query_embed.weight[None].expand(batch_size, -1, -1)
+        if not self.training or self.dn_generator is None:
+            return query, query_pos, None
+        if batch_data_samples is None:
+            raise ValueError('spot_head.py: DN training needs batch_data_samples with gt_occ')
+        dn = self.dn_generator([sample.gt_occ for sample in batch_data_samples],
+                               [memory.spatial_shape for memory in memories], self.num_queries,
+                               self.num_heads)
+        query = torch.cat((dn.queries, query), dim=1)  # (B, L, C)
+        return query, torch.cat((torch.zeros_like(dn.queries), query_pos), dim=1), dn
+
+    def _guidance(self, memories: List[LevelMemory], grid: MaskFeatureGrid,
+                  dn: Optional[DNQueries]) -> DecoderGuidance:
+        key_set = self.layers[0].cross_attn.key_set if len(self.layers) else 'all_cells'
+        predicted = None if self.query_guidance != 'predicted' else PredictedMaskGuidance(
+            self.guidance_pooling, grid, memories, key_set)
+        return DecoderGuidance(memories, key_set, predicted, dn)
 
     def _predict_set(self, query: torch.Tensor, grid: MaskFeatureGrid, with_masks: bool):
         """Class logits (B, L, K + 1), mask embeddings (B, L, C) and per-sample mask logits
@@ -206,58 +233,28 @@ class SPOTHead(BaseModule):
         ]
         return cls_scores, embed, masks
 
-    def _guidance(self, memories: List[LevelMemory], grid: MaskFeatureGrid,
-                  dn: Optional[DNQueries]) -> DecoderGuidance:
-        key_set = self.layers[0].cross_attn.key_set
-        predicted = None if self.query_guidance != 'predicted' else PredictedMaskGuidance(
-            self.guidance_pooling, grid, memories, key_set)
-        return DecoderGuidance(memories, key_set, predicted, dn)
-
-    def _dn_queries(self, batch_data_samples, memories: List[LevelMemory]) -> DNQueries:
-        """DN queries of the batch with their masks and targets (training only)."""
-        if batch_data_samples is None:
-            raise ValueError('spot_head.py: DN training needs batch_data_samples with gt_occ')
-        return self.dn_generator([sample.gt_occ for sample in batch_data_samples],
-                                 [memory.spatial_shape for memory in memories], self.num_queries,
-                                 self.num_heads)
-
-    def _needed_sets(self, guidance: DecoderGuidance, for_loss: bool) -> List[bool]:
-        """Which of the S prediction sets need mask logits on the mask-feature voxels. The loss
-        reads masks at its points from the mask embeddings, so only guidance needs them there."""
-        num_sets = len(self.layers) + 1
-        every = ((self.training and not for_loss) or guidance.needs_masks
-                 or self.test_cfg['return_layer_masks'])
-        return [every or (i == num_sets - 1 and not for_loss) for i in range(num_sets)]
-
     def _decode(self,
                 memories: List[LevelMemory],
                 grid: MaskFeatureGrid,
                 batch_data_samples,
                 for_loss: bool = False) -> Decoded:
-        batch = grid.batch_size
-        query = self.query_feat.weight[None].expand(batch, -1, -1)  # (B, Q, C)
-        query_pos = self.query_embed.weight[None].expand(batch, -1, -1)
-        self_attn_mask, dn = None, None
-        if self.training and self.dn_generator is not None:
-            dn = self._dn_queries(batch_data_samples, memories)
-            self_attn_mask = dn.self_attn_mask
-            query = torch.cat((dn.queries, query), dim=1)  # (B, L, C)
-            query_pos = torch.cat((torch.zeros_like(dn.queries), query_pos), dim=1)
+        """The S prediction sets. Mask logits on the mask-feature voxels are made for the sets
+        that need them: the loss reads masks at its points from the mask embeddings, so there
+        only ``'max'`` guidance needs them; inference needs the last set's."""
+        query, query_pos, dn = self._queries(grid.batch_size, memories, batch_data_samples)
         guidance = self._guidance(memories, grid, dn)
-        needed = self._needed_sets(guidance, for_loss)
         keep_all = (self.training and not for_loss) or self.test_cfg['return_layer_masks']
-        cls_scores, embed, masks = self._predict_set(query, grid, needed[0])
-        all_cls, all_embeds, all_masks = [cls_scores], [embed], [masks]
+        every, last = keep_all or guidance.needs_masks, len(self.layers)
+        self_attn_mask = None if dn is None else dn.self_attn_mask
+        sets = [self._predict_set(query, grid, every or (last == 0 and not for_loss))]
         for i, layer in enumerate(self.layers):
-            level = i % self.num_levels
+            cls_scores, embed, masks = sets[-1]
             key_mask = guidance.key_mask(i, embed, masks)
-            query = layer(query, query_pos, memories[level], key_mask, self_attn_mask)
+            query = layer(query, query_pos, memories[i % self.num_levels], key_mask, self_attn_mask)
             if not keep_all:  # a set's masks are only needed by the next layer
-                all_masks[-1] = None
-            cls_scores, embed, masks = self._predict_set(query, grid, needed[i + 1])
-            all_cls.append(cls_scores)
-            all_embeds.append(embed)
-            all_masks.append(masks)
+                sets[-1] = (cls_scores, embed, None)
+            sets.append(self._predict_set(query, grid, every or (i + 1 == last and not for_loss)))
+        all_cls, all_embeds, all_masks = (list(x) for x in zip(*sets))
         return all_cls, all_embeds, all_masks, dn
 
     def forward(self,
@@ -291,7 +288,7 @@ class SPOTHead(BaseModule):
     def loss_by_feat(self, all_cls: List[torch.Tensor], all_embeds: List[torch.Tensor],
                      dn: Optional[DNQueries], grid: MaskFeatureGrid,
                      batch_data_samples) -> Dict[str, torch.Tensor]:
-        """Matching (and DN) losses of every prediction set, equally weighted.
+        """Matching (and DN) losses of every prediction set, equally weighted (paper sec. III-C).
 
         The masks are read at the criterion's points from the mask embeddings (B, L, C) and
         the mask features interpolated there once per sample (``MaskEmbeddings``).
@@ -304,27 +301,33 @@ class SPOTHead(BaseModule):
                 sample.gt_occ.to(grid.feats.device), grid.coords[grid.rows(b)], grid.spatial_shape,
                 grid.feats[grid.rows(b)]) for b, sample in enumerate(batch_data_samples)
         ]
-        num_dn = 0 if dn is None else dn.num_queries
         losses = {}
         for i, (cls_scores, embeds) in enumerate(zip(all_cls, all_embeds)):
             prefix = '' if i == len(all_cls) - 1 else f'd{i}.'
-            matched = self.criterion(cls_scores[:, num_dn:],
-                                     [MaskEmbeddings(e[num_dn:]) for e in embeds], targets)
-            losses.update({prefix + k: v for k, v in matched.items()})
-            if dn is not None and (self.dn_loss_layers == 'all' or i == 0):
-                losses.update({
-                    prefix + 'dn_' + k: v
-                    for k, v in self._dn_losses(cls_scores, embeds, dn, targets).items()
-                })
+            with_dn = dn is not None and (self.dn_loss_layers == 'all' or i == 0)
+            losses.update({
+                prefix + k: v
+                for k, v in self._set_losses(cls_scores, embeds, dn, targets, with_dn).items()
+            })
         return losses
 
-    def _dn_losses(self, cls_scores, embeds, dn: DNQueries, targets) -> Dict[str, torch.Tensor]:
-        num_dn = dn.num_queries
-        if num_dn == 0:  # no GT object in the batch: keep the DN embedding in the graph
-            zero = cls_scores.sum() * 0.0 + dn.queries.sum() * 0.0
-            return dict(loss_cls=zero, loss_mask=zero, loss_dice=zero)
-        return self.criterion(cls_scores[:, :num_dn], [MaskEmbeddings(e[:num_dn]) for e in embeds],
-                              targets, dn.assignments(), dn.valid)
+    def _set_losses(self, cls_scores: torch.Tensor, embeds: torch.Tensor, dn: Optional[DNQueries],
+                    targets, with_dn: bool) -> Dict[str, torch.Tensor]:
+        """Matching losses of one set's (B, L, K + 1) / (B, L, C) outputs, then the ``dn_``
+        losses of its DN part against the fixed targets when ``with_dn``."""
+        if dn is None:
+            return self.criterion(cls_scores, [MaskEmbeddings(e) for e in embeds], targets)
+        (dn_cls, cls_scores), (dn_embeds, embeds) = dn.split(cls_scores), dn.split(embeds)
+        losses = self.criterion(cls_scores, [MaskEmbeddings(e) for e in embeds], targets)
+        if not with_dn:
+            return losses
+        if dn.num_queries == 0:  # no GT object in the batch: keep the DN embedding in the graph
+            zero = dn_cls.sum() * 0.0 + dn.queries.sum() * 0.0
+            dn_losses = dict(loss_cls=zero, loss_mask=zero, loss_dice=zero)
+        else:
+            dn_losses = self.criterion(dn_cls, [MaskEmbeddings(e) for e in dn_embeds], targets,
+                                       dn.assignments(), dn.valid)
+        return dict(losses, **{'dn_' + k: v for k, v in dn_losses.items()})
 
     def predict(self, levels: Sequence[SparseVoxels], mask_features: SparseVoxels,
                 batch_data_samples) -> List[torch.Tensor]:

@@ -10,7 +10,7 @@ in row order (SPOT: N_b = V_b, nothing dense), or ``'all_cells'``, every cell of
 linear order (the dense baselines, which densify the level themselves: N_b = G).
 """
 from dataclasses import dataclass
-from typing import List, Optional, Tuple
+from typing import List, Optional, Sequence, Tuple
 
 import torch
 
@@ -144,3 +144,29 @@ class MaskFeatureGrid:
     def rows(self, batch_idx: int) -> slice:
         """Rows of sample ``batch_idx``."""
         return slice(self.offsets[batch_idx], self.offsets[batch_idx + 1])
+
+
+def decoder_memories(levels: Sequence[SparseVoxels], mask_features: SparseVoxels,
+                     level_embed: torch.Tensor,
+                     num_pos_feats: int) -> Tuple[List[LevelMemory], MaskFeatureGrid]:
+    """The decoder's keys: one :class:`LevelMemory` per level and the mask-feature grid.
+
+    Args:
+        levels (Sequence[SparseVoxels]): the decoder levels, coarse to fine, C channels.
+        mask_features (SparseVoxels): the mask-feature grid, C channels.
+        level_embed (torch.Tensor): (num_levels, C) level embeddings.
+        num_pos_feats (int): sine features per axis (``3 * num_pos_feats == C``).
+    """
+    num_levels, channels = level_embed.shape
+    if len(levels) != num_levels:
+        raise ValueError(f'level_memory.py: the head expects {num_levels} levels (coarse to '
+                         f'fine), got {len(levels)}')
+    for voxels in list(levels) + [mask_features]:
+        if voxels.num_channels != channels:
+            raise ValueError(f'level_memory.py: input features have {voxels.num_channels} '
+                             f'channels, the head\'s embed_dims is {channels}')
+    memories = [
+        LevelMemory.from_voxels(voxels, level_embed[i], num_pos_feats)
+        for i, voxels in enumerate(levels)
+    ]
+    return memories, MaskFeatureGrid.from_voxels(mask_features)

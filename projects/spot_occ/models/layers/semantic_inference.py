@@ -151,6 +151,43 @@ def _block_logits(dense: torch.Tensor, cells: torch.Tensor, axes: List[_AxisCell
     return block
 
 
+def _activity(grid: torch.Tensor, voxels: torch.Tensor, axes: List[_AxisCells]) -> torch.Tensor:
+    """(fX, fY, fZ) activity of every output voxel: the upsampled 0/1 indicator of the active
+    ``voxels`` (flat ids into the zero (X, Y, Z) ``grid``), separably (z first: the innermost
+    gathers while small; exact for f = 2, 4, whose weights are dyadic)."""
+    grid.view(-1)[voxels] = 1.0
+    for dim, axis in reversed(list(enumerate(axes))):
+        low, high, upper = axis.voxel_taps()
+        view = [1, 1, 1]
+        view[dim] = -1
+        grid = torch.lerp(
+            grid.index_select(dim, low), grid.index_select(dim, high),
+            upper.to(grid.dtype).view(view))
+    return grid
+
+
+def _voxel_labels(decided: torch.Tensor, axes: List[_AxisCells]) -> torch.Tensor:
+    """(fX, fY, fZ) int16: the label of every output voxel's cell (-1 undecided)."""
+    voxel_labels = decided.to(torch.int16)
+    for dim, axis in reversed(list(enumerate(axes))):
+        voxel_labels = voxel_labels.index_select(dim, axis.cell)
+    return voxel_labels
+
+
+def _block_targets(cells: torch.Tensor, axes: List[_AxisCells], cell_shape: Sequence[int],
+                   out_shape: Sequence[int], spare: int) -> torch.Tensor:
+    """(C f^3,) flat output voxel of every slot of the (C,) cells' (f, f, f) blocks, ``spare``
+    for slots outside the output grid."""
+    index = from_linear(cells, cell_shape)
+    out = [axis.output[i] for axis, i in zip(axes, index)]  # (C, f) each, -1 for none
+    target = linear_index(
+        (out[0][:, :, None, None], out[1][:, None, :, None], out[2][:, None, None, :]),
+        out_shape)  # (C, f, f, f)
+    outside = (out[0][:, :, None, None] < 0) | (out[1][:, None, :, None] < 0) | \
+        (out[2][:, None, None, :] < 0)
+    return torch.where(outside, spare, target).view(-1)
+
+
 @torch.no_grad()
 def semantic_from_sparse_masks(cls_logits: torch.Tensor,
                                mask_logits: torch.Tensor,
@@ -199,42 +236,21 @@ def semantic_from_sparse_masks(cls_logits: torch.Tensor,
     ]
     axes = [_AxisCells(size, factor, device) for size in shape]
 
-    # activity of every output voxel, separably (z first: the innermost gathers while small;
-    # exact for f = 2, 4, whose weights are dyadic)
-    activity = mask_logits.new_zeros(shape)
-    activity.view(-1)[voxels] = 1.0
-    for dim, axis in reversed(list(enumerate(axes))):
-        low, high, upper = axis.voxel_taps()
-        view = [1, 1, 1]
-        view[dim] = -1
-        activity = torch.lerp(
-            activity.index_select(dim, low), activity.index_select(dim, high),
-            upper.to(activity.dtype).view(view))
-    keep = activity >= min_activity  # (fX, fY, fZ)
+    activity = _activity(mask_logits.new_zeros(shape), voxels, axes)  # (fX, fY, fZ)
+    keep = activity >= min_activity
 
     decided = cell_labels(probs, highest, lowest).view(cell_shape)
     del highest, lowest
-    voxel_labels = decided.to(torch.int16)
-    for dim, axis in reversed(list(enumerate(axes))):
-        voxel_labels = voxel_labels.index_select(dim, axis.cell)  # the label of the voxel's cell
-    labels.copy_(torch.where(keep, voxel_labels.clamp(min=0), 0))
-    del voxel_labels
+    labels.copy_(torch.where(keep, _voxel_labels(decided, axes).clamp(min=0), 0))
 
     undecided = (decided.view(-1) < 0).nonzero().squeeze(1)
     flat_activity = activity.view(-1)
     flat_keep = torch.cat((keep.view(-1), keep.new_zeros(1)))
-    spare = flat_labels.numel() - 1
     for cells in undecided.split(max(1, chunk_size // factor**3)):
-        index = from_linear(cells, cell_shape)
-        out = [axis.output[i] for axis, i in zip(axes, index)]  # (C, f) each, -1 for none
-        target = linear_index(
-            (out[0][:, :, None, None], out[1][:, None, :, None], out[2][:, None, None, :]),
-            out_shape)  # (C, f, f, f)
-        outside = (out[0][:, :, None, None] < 0) | (out[1][:, None, :, None] < 0) | \
-            (out[2][:, None, None, :] < 0)
-        target = torch.where(outside, spare, target).view(-1)  # (C f^3,)
+        target = _block_targets(cells, axes, cell_shape, out_shape, flat_labels.numel() - 1)
         masks = _block_logits(dense, cells, axes, cell_shape).view(-1, num_queries)
-        masks.div_(flat_activity[target.clamp(max=spare - 1)].clamp(min=min_activity)[:, None])
+        masks.div_(flat_activity[target.clamp(max=flat_activity.numel() -
+                                              1)].clamp(min=min_activity)[:, None])
         best = _class_scores(probs, masks.sigmoid_()).max(0).indices.to(torch.uint8)
         flat_labels[target] = torch.where(flat_keep[target], best, 0)
     return labels

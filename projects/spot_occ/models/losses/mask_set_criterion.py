@@ -37,6 +37,24 @@ from ..layers.sparse_trilinear import dense_index_grid, interpolate_sparse, tril
 from .point_sampling import class_point_weights, gt_voxels_to_grid_points, sample_valid_voxels
 
 Assignment = Tuple[torch.Tensor, torch.Tensor]
+# Mask2Former's losses and matching costs (class 2, mask BCE 5, Dice 5)
+LOSS_CLS = dict(type='mmdet.CrossEntropyLoss', use_sigmoid=False, loss_weight=2.0, reduction='mean')
+LOSS_MASK = dict(type='mmdet.CrossEntropyLoss', use_sigmoid=True, loss_weight=5.0, reduction='mean')
+LOSS_DICE = dict(
+    type='mmdet.DiceLoss',
+    use_sigmoid=True,
+    activate=True,
+    naive_dice=True,
+    eps=1.0,
+    loss_weight=5.0,
+    reduction='mean')
+ASSIGNER = dict(
+    type='mmdet.HungarianAssigner',
+    match_costs=[
+        dict(type='mmdet.ClassificationCost', weight=2.0),
+        dict(type='mmdet.CrossEntropyLossCost', use_sigmoid=True, weight=5.0),
+        dict(type='mmdet.DiceCost', pred_act=True, eps=1.0, weight=5.0)
+    ])
 
 
 @dataclass
@@ -90,38 +108,21 @@ class MaskSetCriterion(nn.Module):
         assigner (dict): Hungarian assigner with match costs.
     """
 
-    def __init__(
-        self,
-        *,
-        num_classes: int,
-        upsample_factor: int,
-        num_points: int = 50176,
-        oversample_ratio: float = 3.0,
-        importance_sample_ratio: float = 0.75,
-        num_matching_points: int = 50176,
-        class_frequencies: Optional[Sequence[float]] = None,
-        min_activity: float = 0.5,
-        inactive_logit: float = -20.0,
-        loss_cls: dict = dict(
-            type='mmdet.CrossEntropyLoss', use_sigmoid=False, loss_weight=2.0, reduction='mean'),
-        loss_mask: dict = dict(
-            type='mmdet.CrossEntropyLoss', use_sigmoid=True, loss_weight=5.0, reduction='mean'),
-        loss_dice: dict = dict(
-            type='mmdet.DiceLoss',
-            use_sigmoid=True,
-            activate=True,
-            naive_dice=True,
-            eps=1.0,
-            loss_weight=5.0,
-            reduction='mean'),
-        assigner: dict = dict(
-            type='mmdet.HungarianAssigner',
-            match_costs=[
-                dict(type='mmdet.ClassificationCost', weight=2.0),
-                dict(type='mmdet.CrossEntropyLossCost', use_sigmoid=True, weight=5.0),
-                dict(type='mmdet.DiceCost', pred_act=True, eps=1.0, weight=5.0)
-            ])
-    ) -> None:
+    def __init__(self,
+                 *,
+                 num_classes: int,
+                 upsample_factor: int,
+                 num_points: int = 50176,
+                 oversample_ratio: float = 3.0,
+                 importance_sample_ratio: float = 0.75,
+                 num_matching_points: int = 50176,
+                 class_frequencies: Optional[Sequence[float]] = None,
+                 min_activity: float = 0.5,
+                 inactive_logit: float = -20.0,
+                 loss_cls: dict = LOSS_CLS,
+                 loss_mask: dict = LOSS_MASK,
+                 loss_dice: dict = LOSS_DICE,
+                 assigner: dict = ASSIGNER) -> None:
         super().__init__()
         self.num_classes = num_classes
         self.upsample_factor = upsample_factor
