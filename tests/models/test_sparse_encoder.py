@@ -63,3 +63,40 @@ def test_rejects_wrong_channels():
         in_channels=4, channels=(4, ), num_blocks=(0, ), completion=(False, ))
     with pytest.raises(ValueError, match='sparse_unet_encoder.py'):
         encoder(SparseVoxels.random((8, 8, 8), 5, 3, torch.Generator().manual_seed(0)))
+
+
+def test_residual_block_is_mmdet3d_sparse_basic_block_and_loads_the_old_layout():
+    from mmdet3d.models.layers.sparse_block import SparseBasicBlock
+
+    from projects.spot_occ.models.backbones.sparse_residual_block import SparseResidualBlock
+    torch.manual_seed(0)
+    encoder = SparseUNetEncoder(
+        in_channels=4, channels=(4, 8), num_blocks=(1, 1), completion=(True, False)).eval()
+    blocks = [m for m in encoder.modules() if isinstance(m, SparseResidualBlock)]
+    assert len(blocks) == 2 and all(isinstance(b, SparseBasicBlock) for b in blocks)
+    for block in blocks:  # non-trivial BN statistics, so that a wrong mapping shows
+        for norm in (block.bn1, block.bn2):
+            norm.running_mean.uniform_(-1, 1)
+            norm.running_var.uniform_(0.5, 2)
+    prefixes = [
+        name + '.' for name, m in encoder.named_modules() if isinstance(m, SparseResidualBlock)
+    ]
+    old_names = dict(
+        zip(['conv1.', 'bn1.', 'conv2.', 'bn2.'], ['conv1.0.', 'conv1.1.', 'conv2.0.', 'conv2.1.']))
+    state = encoder.state_dict()
+    legacy = type(state)()  # the layout before the block reused SparseBasicBlock
+    legacy._metadata = state._metadata  # spconv weights are read as spconv 2 ones (mmdet3d)
+    for key, value in state.items():
+        for prefix in prefixes:
+            for new, old in old_names.items():
+                if key.startswith(prefix + new):
+                    key = prefix + old + key[len(prefix + new):]
+        legacy[key] = value
+    assert any('.conv1.1.running_mean' in key for key in legacy)
+    fresh = SparseUNetEncoder(
+        in_channels=4, channels=(4, 8), num_blocks=(1, 1), completion=(True, False)).eval()
+    fresh.load_state_dict(legacy, strict=True)
+    voxels = SparseVoxels.random((8, 8, 4), 30, 4, torch.Generator().manual_seed(1))
+    with torch.no_grad():
+        for ours, theirs in zip(encoder(voxels), fresh(voxels)):
+            assert torch.equal(ours.feats, theirs.feats)

@@ -1,4 +1,9 @@
-"""The sparse 3D encoder (U-Net-like down path) over the active LSS voxels.
+"""The down path (encoder) of the sparse U-Net over the active LSS voxels.
+
+The paper's "U-Net-like sparse convolutional backbone" (sec. III, after SparseOcc) is two
+registered modules: this encoder (down path: completion and stride-2 convs) and
+``necks.SparseFeaturePyramid`` (up path: transposed convs with lateral skips from these
+levels), which returns the decoder's levels and mask features.
 
 Glossary: B batch, V_l active voxels of level l, C_l channels of level l, (X_l, Y_l, Z_l) its
 grid. Level 0 is the LSS grid; each later level halves the grid with a stride-2 sparse conv.
@@ -9,7 +14,6 @@ import spconv.pytorch as spconv
 from mmdet3d.registry import MODELS
 from mmengine.model import BaseModule
 
-from ..utils import sparse_conv
 from ..utils.sparse_voxels import SparseVoxels
 from .sparse_residual_block import SparseResidualBlock, sparse_conv_bn_relu
 
@@ -18,7 +22,8 @@ IntOrTriple = Union[int, Sequence[int]]
 
 @MODELS.register_module()
 class SparseUNetEncoder(BaseModule):
-    """Four-level sparse encoder: submanifold residual blocks keep the active set, stride-1
+    """Down path of the sparse U-Net (its up path is ``SparseFeaturePyramid``): four levels,
+    fine to coarse. Submanifold residual blocks keep the active set, stride-1
     regular sparse convs complete it (grow it by one voxel in every direction), stride-2
     sparse convs go down one level.
 
@@ -72,16 +77,19 @@ class SparseUNetEncoder(BaseModule):
         if level > 0:
             layers.append(
                 sparse_conv_bn_relu(
-                    sparse_conv.SparseConv3d(in_width, width, bias=False, **down), width, eps))
+                    in_width,
+                    width,
+                    down['kernel_size'],
+                    conv_type='SparseConv3d',
+                    stride=down['stride'],
+                    padding=down['padding'],
+                    eps=eps))
         elif in_width != width:  # a 1x1x1 projection of the LSS features
-            layers.append(
-                sparse_conv_bn_relu(
-                    sparse_conv.SubMConv3d(in_width, width, 1, bias=False), width, eps))
+            layers.append(sparse_conv_bn_relu(in_width, width, 1, eps=eps))
         layers += [SparseResidualBlock(width, f'subm{level}', eps) for _ in range(num_blocks)]
         if complete:
             layers.append(
-                sparse_conv_bn_relu(
-                    sparse_conv.SparseConv3d(width, width, 3, padding=1, bias=False), width, eps))
+                sparse_conv_bn_relu(width, width, 3, conv_type='SparseConv3d', padding=1, eps=eps))
         return layers
 
     def forward(self, voxels: SparseVoxels) -> List[SparseVoxels]:

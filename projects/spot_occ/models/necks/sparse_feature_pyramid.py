@@ -1,12 +1,13 @@
-"""Sparse feature pyramid: coarse-to-fine fusion of the sparse encoder levels.
+"""Sparse feature pyramid: the up path (decoder) of the sparse U-Net, a coarse-to-fine fusion
+of the levels of its down path, ``backbones.SparseUNetEncoder`` (see there).
 
 Glossary: L encoder levels, V_l active voxels of level l, C_l encoder channels of level l,
 C pyramid channels (192), (X_l, Y_l, Z_l) grid of level l.
 """
 from typing import List, Sequence, Tuple, Union
 
-import spconv.pytorch as spconv
 import torch
+from mmdet3d.models.layers.sparse_block import make_sparse_convmodule
 from mmdet3d.registry import MODELS
 from mmengine.model import BaseModule
 from torch import nn
@@ -19,8 +20,9 @@ from .sparse_voxel_ops import child_voxels, lookup_voxels
 
 @MODELS.register_module()
 class SparseFeaturePyramid(BaseModule):
-    """FPN over sparse voxels whose coarse-to-fine path carries the coarse levels' completion
-    down to the mask grid.
+    """Up path of the sparse U-Net (its down path is ``SparseUNetEncoder``): an FPN over sparse
+    voxels whose coarse-to-fine path carries the coarse levels' completion down to the mask
+    grid.
 
     Per level, coarse to fine: ``lateral = ReLU(GN(Linear(encoder_l)))``; the fused feature is
     the lateral at the coarsest level and otherwise the transposed sparse conv (kernel = stride)
@@ -74,15 +76,15 @@ class SparseFeaturePyramid(BaseModule):
             SparseTransposedUpsample(out_channels, out_channels, upsample_stride)
             for _ in range(len(in_channels) - 1))
         self.outputs = nn.ModuleList(
-            spconv.SparseSequential(
-                sparse_conv.SubMConv3d(
-                    out_channels,
-                    out_channels,
-                    3,
-                    padding=1,
-                    bias=False,
-                    indice_key=f'pyramid{level}'), nn.GroupNorm(num_groups, out_channels),
-                nn.ReLU(inplace=True)) for level in range(len(in_channels)))
+            make_sparse_convmodule(
+                out_channels,
+                out_channels,
+                3,
+                indice_key=f'pyramid{level}',
+                padding=1,
+                conv_type=sparse_conv.SubMConv3d,
+                norm_cfg=dict(type='GN', num_groups=num_groups))
+            for level in range(len(in_channels)))
 
     def forward(self, features: List[SparseVoxels]) -> Tuple[List[SparseVoxels], SparseVoxels]:
         """Fuse.
