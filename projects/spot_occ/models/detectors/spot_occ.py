@@ -15,8 +15,8 @@ from mmengine.optim import OptimWrapper
 
 from ...engine.divergence import DivergenceError, divergence_message, non_finite_terms
 from ..utils.sparse_voxels import SparseVoxels
+from ..view_transformers.lss_view_transformer import CAMERA_KEYS
 
-CAMERA_KEYS = ('cam2img', 'cam2lidar', 'img_aug_matrix')
 SampleList = List[Det3DDataSample]
 
 

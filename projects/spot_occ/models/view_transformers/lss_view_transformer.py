@@ -16,6 +16,7 @@ from .camera_aware_depth_net import CameraAwareDepthNet
 from .lss_functional import (camera_params_vector, depth_bin_centres, depth_loss, frustum_points,
                              frustum_to_lidar, voxel_pooling)
 
+# the per-camera (B, N, 4, 4) matrices the detector stacks from the data samples' metainfo
 CAMERA_KEYS = ('cam2img', 'cam2lidar', 'img_aug_matrix')
 
 
