@@ -1,15 +1,23 @@
 """Keys of one decoder level: the active voxels of one pyramid level, sorted by sample.
 
-Glossary: B batch, V active voxels of the level (whole batch), C channels,
-G = X * Y * Z cells of the level's dense grid.
+Glossary: B batch, V active voxels of the level (whole batch), V_b those of sample b, C
+channels, G = X * Y * Z cells of the level's dense grid, L queries, N_b keys of sample b.
+
+Key masks have one layout for every cross-attention: B bool tensors (L, N_b), ``True`` = may
+attend, column j for key j of sample b. Which cells are the keys is the cross-attention's
+``key_set`` (:meth:`LevelMemory.key_cells`): ``'active_voxels'``, the sample's active voxels
+in row order (SPOT: N_b = V_b, nothing dense), or ``'all_cells'``, every cell of the grid in
+linear order (the dense baselines, which densify the level themselves: N_b = G).
 """
 from dataclasses import dataclass
-from typing import List, Tuple
+from typing import List, Optional, Sequence, Tuple
 
 import torch
 
-from ..utils.sparse_voxels import SparseVoxels
+from ..utils.sparse_voxels import SparseVoxels, linear_index
 from .position_encoding import sine_position_encoding_3d
+
+KEY_SETS = ('active_voxels', 'all_cells')
 
 
 def sort_by_batch(voxels: SparseVoxels) -> Tuple[torch.Tensor, torch.Tensor, List[int]]:
@@ -34,12 +42,6 @@ def sort_by_batch(voxels: SparseVoxels) -> Tuple[torch.Tensor, torch.Tensor, Lis
         return voxels.coords[:, 1:].long(), voxels.feats, offsets
     order = torch.argsort(batch, stable=True)
     return voxels.coords[order, 1:].long(), voxels.feats[order], offsets
-
-
-def flat_cell_index(coords: torch.Tensor, spatial_shape: Tuple[int, int, int]) -> torch.Tensor:
-    """(V,) long C-order cell index ``(x * Y + y) * Z + z`` of (V, 3) voxel indices."""
-    _, size_y, size_z = spatial_shape
-    return (coords[:, 0] * size_y + coords[:, 1]) * size_z + coords[:, 2]
 
 
 @dataclass
@@ -90,7 +92,21 @@ class LevelMemory:
 
     def cell_index(self) -> torch.Tensor:
         """(V,) flat cell index of every active voxel within its sample's grid."""
-        return flat_cell_index(self.coords, self.spatial_shape)
+        return linear_index(self.coords, self.spatial_shape)
+
+    def key_cells(self, batch_idx: int, key_set: str) -> Optional[torch.Tensor]:
+        """(N_b,) long cells of the keys of sample ``batch_idx`` (module docstring): its active
+        voxels' cells for ``'active_voxels'``, None (every cell, in order) for ``'all_cells'``."""
+        if key_set not in KEY_SETS:
+            raise ValueError(f'level_memory.py: key_set must be one of {KEY_SETS}, got '
+                             f'{key_set!r}')
+        return self.cell_index()[self.rows(batch_idx)] if key_set == 'active_voxels' else None
+
+    def num_keys(self, batch_idx: int, key_set: str) -> int:
+        """N_b of :meth:`key_cells`."""
+        if key_set == 'all_cells':
+            return self.num_cells
+        return self.offsets[batch_idx + 1] - self.offsets[batch_idx]
 
     def batch_index(self) -> torch.Tensor:
         """(V,) long sample index of every row."""
@@ -128,3 +144,29 @@ class MaskFeatureGrid:
     def rows(self, batch_idx: int) -> slice:
         """Rows of sample ``batch_idx``."""
         return slice(self.offsets[batch_idx], self.offsets[batch_idx + 1])
+
+
+def decoder_memories(levels: Sequence[SparseVoxels], mask_features: SparseVoxels,
+                     level_embed: torch.Tensor,
+                     num_pos_feats: int) -> Tuple[List[LevelMemory], MaskFeatureGrid]:
+    """The decoder's keys: one :class:`LevelMemory` per level and the mask-feature grid.
+
+    Args:
+        levels (Sequence[SparseVoxels]): the decoder levels, coarse to fine, C channels.
+        mask_features (SparseVoxels): the mask-feature grid, C channels.
+        level_embed (torch.Tensor): (num_levels, C) level embeddings.
+        num_pos_feats (int): sine features per axis (``3 * num_pos_feats == C``).
+    """
+    num_levels, channels = level_embed.shape
+    if len(levels) != num_levels:
+        raise ValueError(f'level_memory.py: the head expects {num_levels} levels (coarse to '
+                         f'fine), got {len(levels)}')
+    for voxels in list(levels) + [mask_features]:
+        if voxels.num_channels != channels:
+            raise ValueError(f'level_memory.py: input features have {voxels.num_channels} '
+                             f'channels, the head\'s embed_dims is {channels}')
+    memories = [
+        LevelMemory.from_voxels(voxels, level_embed[i], num_pos_feats)
+        for i, voxels in enumerate(levels)
+    ]
+    return memories, MaskFeatureGrid.from_voxels(mask_features)

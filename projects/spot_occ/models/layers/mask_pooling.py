@@ -1,4 +1,4 @@
-"""Binary masks moved between grids: max-pooling onto a decoder level; layer-wise mean IoU.
+"""Binary masks moved between grids: max-pooling onto a decoder level.
 
 Glossary: R mask rows (queries or GT objects), V active voxels of the source grid,
 G = X * Y * Z cells of the target level, L prediction layers, Q queries.
@@ -12,7 +12,7 @@ from typing import Sequence
 
 import torch
 
-from .level_memory import flat_cell_index
+from ..utils.sparse_voxels import linear_index
 
 
 def pooling_factor(src_shape: Sequence[int], level_shape: Sequence[int]) -> int:
@@ -29,7 +29,7 @@ def level_cell_index(coords: torch.Tensor, src_shape: Sequence[int],
                      level_shape: Sequence[int]) -> torch.Tensor:
     """(V,) flat level-cell index of (V, 3) long source voxel indices."""
     factor = pooling_factor(src_shape, level_shape)
-    return flat_cell_index(torch.div(coords, factor, rounding_mode='floor'), tuple(level_shape))
+    return linear_index(torch.div(coords, factor, rounding_mode='floor'), tuple(level_shape))
 
 
 def pool_masks_to_level(masks: torch.Tensor, cell_index: torch.Tensor,
@@ -47,28 +47,3 @@ def pool_masks_to_level(masks: torch.Tensor, cell_index: torch.Tensor,
     pooled = masks.new_zeros(masks.shape[0], num_cells, dtype=torch.uint8)
     index = cell_index[None].expand(masks.shape[0], -1)
     return pooled.scatter_reduce_(1, index, masks.to(torch.uint8), 'amax').bool()
-
-
-def class_presence_per_cell(gt_occ: torch.Tensor, labels: torch.Tensor,
-                            level_shape: Sequence[int]) -> torch.Tensor:
-    """GT class masks max-pooled onto a level grid (255 ignored).
-
-    Args:
-        gt_occ (torch.Tensor): (X, Y, Z) uint8 labels at GT resolution.
-        labels (torch.Tensor): (R,) long classes to report.
-        level_shape (Sequence[int]): level grid.
-
-    Returns:
-        torch.Tensor: (R, G) bool, ``True`` where a voxel of class ``labels[r]`` falls.
-    """
-    factor = pooling_factor(gt_occ.shape, level_shape)
-    size_y, size_z = int(level_shape[1]), int(level_shape[2])
-    axes = [torch.arange(s, device=gt_occ.device) // factor for s in gt_occ.shape]
-    cell = (axes[0][:, None, None] * size_y + axes[1][None, :, None]) * size_z \
-        + axes[2][None, None, :]  # (X, Y, Z)
-    valid = gt_occ != 255
-    num_cells = int(level_shape[0]) * size_y * size_z
-    key = cell[valid] * 256 + gt_occ[valid].long()
-    present = torch.zeros(num_cells * 256, dtype=torch.bool, device=gt_occ.device)
-    present[key] = True
-    return present.view(num_cells, 256)[:, labels].t()

@@ -28,7 +28,7 @@ from typing import List, Sequence, Tuple
 
 import torch
 
-from .level_memory import flat_cell_index
+from ..utils.sparse_voxels import from_linear, linear_index
 
 # Least lower bound of score_a - score_b (score units, at most Q) for a whole cell to take a
 # label: above the float32 rounding of a Q-term sum, so that a cell's label equals the
@@ -134,13 +134,12 @@ def cell_labels(probs: torch.Tensor,
 def _block_logits(dense: torch.Tensor, cells: torch.Tensor, axes: List[_AxisCells],
                   cell_shape: Sequence[int]) -> torch.Tensor:
     """(C, f, f, f, Q) upsampled logits of the slots of cells (flat indices into R)."""
-    index = (cells // (cell_shape[1] * cell_shape[2]), cells // cell_shape[2] % cell_shape[1],
-             cells % cell_shape[2])
+    index = from_linear(cells, cell_shape)
     rows = dense.view(-1, dense.shape[-1])
-    _, size_y, size_z = dense.shape[:3]
     corners = [[axis.low[i], axis.high[i]] for axis, i in zip(axes, index)]
     block = torch.stack([
-        rows.index_select(0, (corners[0][cx] * size_y + corners[1][cy]) * size_z + corners[2][cz])
+        rows.index_select(
+            0, linear_index((corners[0][cx], corners[1][cy], corners[2][cz]), dense.shape[:3]))
         for cx in (0, 1) for cy in (0, 1) for cz in (0, 1)
     ], 1).view(-1, 2, 2, 2, rows.shape[1])  # (C, x, y, z, Q)
     for dim, (axis, i) in enumerate(zip(axes, index)):
@@ -150,6 +149,43 @@ def _block_logits(dense: torch.Tensor, cells: torch.Tensor, axes: List[_AxisCell
         lower_half, upper_half = block.narrow(dim + 1, 0, 1), block.narrow(dim + 1, 1, 1)
         block = torch.lerp(lower_half, upper_half, upper.view(view))
     return block
+
+
+def _activity(grid: torch.Tensor, voxels: torch.Tensor, axes: List[_AxisCells]) -> torch.Tensor:
+    """(fX, fY, fZ) activity of every output voxel: the upsampled 0/1 indicator of the active
+    ``voxels`` (flat ids into the zero (X, Y, Z) ``grid``), separably (z first: the innermost
+    gathers while small; exact for f = 2, 4, whose weights are dyadic)."""
+    grid.view(-1)[voxels] = 1.0
+    for dim, axis in reversed(list(enumerate(axes))):
+        low, high, upper = axis.voxel_taps()
+        view = [1, 1, 1]
+        view[dim] = -1
+        grid = torch.lerp(
+            grid.index_select(dim, low), grid.index_select(dim, high),
+            upper.to(grid.dtype).view(view))
+    return grid
+
+
+def _voxel_labels(decided: torch.Tensor, axes: List[_AxisCells]) -> torch.Tensor:
+    """(fX, fY, fZ) int16: the label of every output voxel's cell (-1 undecided)."""
+    voxel_labels = decided.to(torch.int16)
+    for dim, axis in reversed(list(enumerate(axes))):
+        voxel_labels = voxel_labels.index_select(dim, axis.cell)
+    return voxel_labels
+
+
+def _block_targets(cells: torch.Tensor, axes: List[_AxisCells], cell_shape: Sequence[int],
+                   out_shape: Sequence[int], spare: int) -> torch.Tensor:
+    """(C f^3,) flat output voxel of every slot of the (C,) cells' (f, f, f) blocks, ``spare``
+    for slots outside the output grid."""
+    index = from_linear(cells, cell_shape)
+    out = [axis.output[i] for axis, i in zip(axes, index)]  # (C, f) each, -1 for none
+    target = linear_index(
+        (out[0][:, :, None, None], out[1][:, None, :, None], out[2][:, None, None, :]),
+        out_shape)  # (C, f, f, f)
+    outside = (out[0][:, :, None, None] < 0) | (out[1][:, None, :, None] < 0) | \
+        (out[2][:, None, None, :] < 0)
+    return torch.where(outside, spare, target).view(-1)
 
 
 @torch.no_grad()
@@ -187,12 +223,12 @@ def semantic_from_sparse_masks(cls_logits: torch.Tensor,
     if mask_logits.shape[1] == 0:
         return labels
     probs = cls_logits.softmax(-1)[:, :-1].to(mask_logits.dtype)  # (Q, K)
-    voxels = flat_cell_index(coords.long(), shape)
+    voxels = linear_index(coords, shape)
     rows = mask_logits.t().contiguous()  # (V, Q)
     dense = mask_logits.new_zeros(shape[0] * shape[1] * shape[2], num_queries)
     dense = dense.index_copy_(0, voxels, rows).view(*shape, num_queries)
     padded = tuple(s + 2 for s in shape)
-    padded_voxels = flat_cell_index(coords.long() + 1, padded)
+    padded_voxels = linear_index(coords.long() + 1, padded)
     highest, lowest = [
         mask_logits.new_full((padded[0] * padded[1] * padded[2], num_queries),
                              fill).index_copy_(0, padded_voxels, rows).view(*padded, num_queries)
@@ -200,42 +236,21 @@ def semantic_from_sparse_masks(cls_logits: torch.Tensor,
     ]
     axes = [_AxisCells(size, factor, device) for size in shape]
 
-    # activity of every output voxel, separably (z first: the innermost gathers while small;
-    # exact for f = 2, 4, whose weights are dyadic)
-    activity = mask_logits.new_zeros(shape)
-    activity.view(-1)[voxels] = 1.0
-    for dim, axis in reversed(list(enumerate(axes))):
-        low, high, upper = axis.voxel_taps()
-        view = [1, 1, 1]
-        view[dim] = -1
-        activity = torch.lerp(
-            activity.index_select(dim, low), activity.index_select(dim, high),
-            upper.to(activity.dtype).view(view))
-    keep = activity >= min_activity  # (fX, fY, fZ)
+    activity = _activity(mask_logits.new_zeros(shape), voxels, axes)  # (fX, fY, fZ)
+    keep = activity >= min_activity
 
     decided = cell_labels(probs, highest, lowest).view(cell_shape)
     del highest, lowest
-    voxel_labels = decided.to(torch.int16)
-    for dim, axis in reversed(list(enumerate(axes))):
-        voxel_labels = voxel_labels.index_select(dim, axis.cell)  # the label of the voxel's cell
-    labels.copy_(torch.where(keep, voxel_labels.clamp(min=0), 0))
-    del voxel_labels
+    labels.copy_(torch.where(keep, _voxel_labels(decided, axes).clamp(min=0), 0))
 
     undecided = (decided.view(-1) < 0).nonzero().squeeze(1)
     flat_activity = activity.view(-1)
     flat_keep = torch.cat((keep.view(-1), keep.new_zeros(1)))
-    spare = flat_labels.numel() - 1
     for cells in undecided.split(max(1, chunk_size // factor**3)):
-        index = (cells // (cell_shape[1] * cell_shape[2]), cells // cell_shape[2] % cell_shape[1],
-                 cells % cell_shape[2])
-        out = [axis.output[i] for axis, i in zip(axes, index)]  # (C, f) each, -1 for none
-        target = (out[0][:, :, None, None] * out_shape[1] + out[1][:, None, :, None]) * \
-            out_shape[2] + out[2][:, None, None, :]
-        outside = (out[0][:, :, None, None] < 0) | (out[1][:, None, :, None] < 0) | \
-            (out[2][:, None, None, :] < 0)
-        target = torch.where(outside, spare, target).view(-1)  # (C f^3,)
+        target = _block_targets(cells, axes, cell_shape, out_shape, flat_labels.numel() - 1)
         masks = _block_logits(dense, cells, axes, cell_shape).view(-1, num_queries)
-        masks.div_(flat_activity[target.clamp(max=spare - 1)].clamp(min=min_activity)[:, None])
+        masks.div_(flat_activity[target.clamp(max=flat_activity.numel() -
+                                              1)].clamp(min=min_activity)[:, None])
         best = _class_scores(probs, masks.sigmoid_()).max(0).indices.to(torch.uint8)
         flat_labels[target] = torch.where(flat_keep[target], best, 0)
     return labels

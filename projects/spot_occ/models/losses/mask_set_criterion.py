@@ -4,8 +4,9 @@ Glossary: B batch, Q queries, K classes (empty included; logits K + 1, "no objec
 V_b active mask-grid voxels of sample b, G_b GT objects (one per class present), M matched
 pairs, P points per mask, P_c candidate points, P_m matching points.
 
-GT objects are one binary mask per class present (255 excluded, empty included). Masks are
-compared on GT voxels drawn per sample, once per loss call (shared by all prediction sets):
+GT objects are one binary mask per class present (255 excluded, empty included;
+``gt_object_labels``, shared with the DN queries). Masks are compared on GT voxels drawn per
+sample, once per loss call (shared by all prediction sets):
 - matching: ``num_matching_points`` uniform valid voxels;
 - loss: ``oversample_ratio * num_points`` candidates drawn from valid voxels with class
   weights ``((1 / f_c) / min(1 / f)) ** 0.25`` (uniform without ``class_frequencies``); per
@@ -31,10 +32,29 @@ from mmdet.utils import reduce_mean
 from mmengine.structures import InstanceData
 from torch import nn
 
+from ..heads.dn_query_generator import gt_object_labels
 from ..layers.sparse_trilinear import dense_index_grid, interpolate_sparse, trilinear_corners
 from .point_sampling import class_point_weights, gt_voxels_to_grid_points, sample_valid_voxels
 
 Assignment = Tuple[torch.Tensor, torch.Tensor]
+# Mask2Former's losses and matching costs (class 2, mask BCE 5, Dice 5)
+LOSS_CLS = dict(type='mmdet.CrossEntropyLoss', use_sigmoid=False, loss_weight=2.0, reduction='mean')
+LOSS_MASK = dict(type='mmdet.CrossEntropyLoss', use_sigmoid=True, loss_weight=5.0, reduction='mean')
+LOSS_DICE = dict(
+    type='mmdet.DiceLoss',
+    use_sigmoid=True,
+    activate=True,
+    naive_dice=True,
+    eps=1.0,
+    loss_weight=5.0,
+    reduction='mean')
+ASSIGNER = dict(
+    type='mmdet.HungarianAssigner',
+    match_costs=[
+        dict(type='mmdet.ClassificationCost', weight=2.0),
+        dict(type='mmdet.CrossEntropyLossCost', use_sigmoid=True, weight=5.0),
+        dict(type='mmdet.DiceCost', pred_act=True, eps=1.0, weight=5.0)
+    ])
 
 
 @dataclass
@@ -68,15 +88,6 @@ class SampleTargets:
     uniform: PointSet
 
 
-def gt_object_labels(gt_occ: torch.Tensor, num_classes: int) -> torch.Tensor:
-    """(G,) long sorted classes present in ``gt_occ`` (255 excluded)."""
-    labels = torch.unique(gt_occ[gt_occ != 255]).long()
-    if labels.numel() and labels.max() >= num_classes:
-        raise ValueError(f'mask_set_criterion.py: GT label {int(labels.max())} >= num_classes '
-                         f'{num_classes}')
-    return labels
-
-
 @MODELS.register_module()
 class MaskSetCriterion(nn.Module):
     """Losses of one prediction set (see module docstring).
@@ -97,38 +108,21 @@ class MaskSetCriterion(nn.Module):
         assigner (dict): Hungarian assigner with match costs.
     """
 
-    def __init__(
-        self,
-        *,
-        num_classes: int,
-        upsample_factor: int,
-        num_points: int = 50176,
-        oversample_ratio: float = 3.0,
-        importance_sample_ratio: float = 0.75,
-        num_matching_points: int = 50176,
-        class_frequencies: Optional[Sequence[float]] = None,
-        min_activity: float = 0.5,
-        inactive_logit: float = -20.0,
-        loss_cls: dict = dict(
-            type='mmdet.CrossEntropyLoss', use_sigmoid=False, loss_weight=2.0, reduction='mean'),
-        loss_mask: dict = dict(
-            type='mmdet.CrossEntropyLoss', use_sigmoid=True, loss_weight=5.0, reduction='mean'),
-        loss_dice: dict = dict(
-            type='mmdet.DiceLoss',
-            use_sigmoid=True,
-            activate=True,
-            naive_dice=True,
-            eps=1.0,
-            loss_weight=5.0,
-            reduction='mean'),
-        assigner: dict = dict(
-            type='mmdet.HungarianAssigner',
-            match_costs=[
-                dict(type='mmdet.ClassificationCost', weight=2.0),
-                dict(type='mmdet.CrossEntropyLossCost', use_sigmoid=True, weight=5.0),
-                dict(type='mmdet.DiceCost', pred_act=True, eps=1.0, weight=5.0)
-            ])
-    ) -> None:
+    def __init__(self,
+                 *,
+                 num_classes: int,
+                 upsample_factor: int,
+                 num_points: int = 50176,
+                 oversample_ratio: float = 3.0,
+                 importance_sample_ratio: float = 0.75,
+                 num_matching_points: int = 50176,
+                 class_frequencies: Optional[Sequence[float]] = None,
+                 min_activity: float = 0.5,
+                 inactive_logit: float = -20.0,
+                 loss_cls: dict = LOSS_CLS,
+                 loss_mask: dict = LOSS_MASK,
+                 loss_dice: dict = LOSS_DICE,
+                 assigner: dict = ASSIGNER) -> None:
         super().__init__()
         self.num_classes = num_classes
         self.upsample_factor = upsample_factor
