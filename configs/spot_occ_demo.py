@@ -17,7 +17,7 @@ upsample_factor = 2  # GT grid / LSS grid
 lss_grid_size = [size // upsample_factor for size in occ_size]  # 64 x 64 x 8
 depth_range = (1.0, 37.0)  # the grid's corners are 36.2 m from the LiDAR
 depth_bins = (*depth_range, 1.0)  # 36 bins
-# Voxel counts per class of the demo's 40 training scenes and the CE weights of REFERENCE sec 4
+# Voxel counts per class of the demo's 40 training scenes and the CE weights of docs/design.md sec 4
 # made from them, w_c = ln(n_0) / ln(n_c) (`tools/class_frequencies.py configs/spot_occ_demo.py`
 # after `make demo` has written the data), then the no-object weight.
 class_frequencies = [

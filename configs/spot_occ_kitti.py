@@ -1,4 +1,4 @@
-# SPOT-Occ on SemanticKITTI SSC (REFERENCE sec 1-5): EfficientNet-B7 (5 levels, strides 4-32),
+# SPOT-Occ on SemanticKITTI SSC (docs/design.md sec 1-5): EfficientNet-B7 (5 levels, strides 4-32),
 # 1 camera (image_2) at 384x1280, LSS grid 128x128x16 (0.4 m), GT 256x256x32; AdamW 30 epochs,
 # 8 GPUs x 1 sample, SyncBN (needed: one image per GPU cannot feed the depth net's BatchNorm
 # of camera parameters alone). Only the dataset differences live here.
@@ -15,14 +15,14 @@ efficientnet_checkpoint = 'checkpoints/efficientnet-b7_in1k.pth'
 backbone_channels = [48, 80, 224, 640, 2560]  # EfficientNet-B7 layers 2-6, strides 4-32
 # Voxels per class (empty first) of the SemanticKITTI SSC training split, as published with
 # MonoScene (Cao and de Charette, CVPR 2022: `semantic_kitti_class_frequencies`). They weight
-# the mask-loss candidate points ((1 / f_c) / min(1 / f)) ** 0.25 (REFERENCE sec 4).
+# the mask-loss candidate points ((1 / f_c) / min(1 / f)) ** 0.25 (docs/design.md sec 4).
 class_frequencies = [
     5.41773033e09, 1.57835390e07, 1.25136000e05, 1.18809000e05, 6.46799000e05, 8.21951000e05,
     2.62978000e05, 2.83696000e05, 2.04750000e05, 6.16887030e07, 4.50296100e06, 4.48836500e07,
     2.26992300e06, 5.68402180e07, 1.57196520e07, 1.58442623e08, 2.06162300e06, 3.69705220e07,
     1.15198800e06, 3.34146000e05
 ]
-# CE class weights (REFERENCE sec 4): empty, the 19 classes, then "no object"; they are
+# CE class weights (docs/design.md sec 4): empty, the 19 classes, then "no object"; they are
 # ln(n_0) / ln(n_c) of the counts above, to the 4 released digits (see
 # tests/test_class_statistics.py).
 class_weight = [

@@ -20,7 +20,7 @@ lss_grid_size = [size // upsample_factor for size in occ_size]  # 64 x 64 x 8
 depth_range = (1.0, 58.0)  # the grid's far corners are 57.2 m from the camera
 depth_bins = (*depth_range, 1.0)  # 57 bins
 # Voxel counts per class of the demo's 40 training frames and the CE weights made from them
-# (REFERENCE sec 4, `tools/class_frequencies.py configs/spot_occ_kitti_demo.py`), then the
+# (docs/design.md sec 4, `tools/class_frequencies.py configs/spot_occ_kitti_demo.py`), then the
 # no-object weight.
 class_frequencies = [
     4913991, 10653, 667, 887, 6929, 17494, 1779, 581, 879, 128899, 17930, 67967, 3385, 51856, 4856,

@@ -1,4 +1,4 @@
-# SPOT-Occ on nuScenes-Occupancy (REFERENCE sec 1-5): ResNet-50, 6 cameras at 256x704,
+# SPOT-Occ on nuScenes-Occupancy (docs/design.md sec 1-5): ResNet-50, 6 cameras at 256x704,
 # LSS grid 128x128x10 (0.8 m), GT 512x512x40; AdamW 24 epochs, 8 GPUs x 1 sample, SyncBN.
 # Only the dataset differences live here; the model is configs/_base_/models/spot_occ_r50.py.
 _base_ = [
@@ -11,12 +11,12 @@ lss_grid_size = [size // upsample_factor for size in _base_.occ_size]  # 128 x 1
 depth_bins = (*_base_.depth_range, 0.5)  # 112 bins
 # Voxels per class (empty first) of the nuScenes-Occupancy training labels, as published with
 # OpenOccupancy (Wang et al., ICCV 2023: `nusc_class_frequencies` of its loss utilities). They
-# weight the mask-loss candidate points ((1 / f_c) / min(1 / f)) ** 0.25 (REFERENCE sec 4).
+# weight the mask-loss candidate points ((1 / f_c) / min(1 / f)) ** 0.25 (docs/design.md sec 4).
 class_frequencies = [
     2242961742295, 25985376, 1561108, 28862014, 196106643, 15920504, 2158753, 26539491, 4004729,
     34838681, 75173306, 2255027978, 50959399, 646022466, 869055679, 1446141335, 1724391378
 ]
-# CE class weights (REFERENCE sec 4): empty, the 16 classes, then "no object". Kept as
+# CE class weights (docs/design.md sec 4): empty, the 16 classes, then "no object". Kept as
 # released: unlike KITTI's they do not follow from the counts above by ln(n_0) / ln(n_c)
 # (tools/class_frequencies.py gives 1.67, 1.99, ... against 1.22, 1.66, ...), nor from any
 # public nuScenes count set (OpenOccupancy, Occ3D, SurroundOcc) by a monotone rule: they rank

@@ -1,4 +1,4 @@
-# SPOT-Occ on Occ3D-nuScenes (REFERENCE sec 10; the paper reports nuScenes-Occupancy only): the
+# SPOT-Occ on Occ3D-nuScenes (docs/design.md sec 10; the paper reports nuScenes-Occupancy only): the
 # paper's nuScenes model (sec 1-5: ResNet-50, 6 cameras at 256x704, AdamW 24 epochs, 8 GPUs x 1
 # sample, SyncBN) at Occ3D's GT 200x200x16 (0.4 m, ego frame) with its 18 classes (train ids,
 # OCC3D_TRAIN_CLASSES), LSS grid 100x100x8 at 0.8 m (the paper's nuScenes LSS voxel) = GT / 2.
@@ -12,7 +12,7 @@ upsample_factor = 2  # GT grid / LSS grid (mask features)
 lss_grid_size = [size // upsample_factor for size in _base_.occ_size]  # 100 x 100 x 8
 depth_bins = (*_base_.depth_range, 0.5)  # 112 bins
 # Class statistics: no Occ3D-nuScenes counts are in this repository. The CE weights of empty and
-# the 16 nuScenes classes are the released nuScenes-Occupancy ones (the same classes, REFERENCE
+# the 16 nuScenes classes are the released nuScenes-Occupancy ones (the same classes, docs/design.md
 # sec 4), "others" takes 1.0 and "no object" 0.1; without class_frequencies the mask-loss points
 # are drawn uniformly over the valid voxels. For weights of the Occ3D training labels run
 # `python tools/class_frequencies.py configs/spot_occ_occ3d.py --out occ3d_frequencies.json`

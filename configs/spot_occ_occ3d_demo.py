@@ -20,7 +20,7 @@ lss_grid_size = [size // upsample_factor for size in occ_size]  # 50 x 50 x 8
 depth_range = (1.0, 31.0)  # the grid's corners are 29.8 m from the farthest camera
 depth_bins = (*depth_range, 1.0)  # 30 bins
 # Voxel counts per class of the demo's 40 training frames inside mask_camera (what training
-# sees) and the CE weights of REFERENCE sec 4 made from them, w_c = ln(n_0) / ln(n_c)
+# sees) and the CE weights of docs/design.md sec 4 made from them, w_c = ln(n_0) / ln(n_c)
 # (`tools/class_frequencies.py configs/spot_occ_occ3d_demo.py` after `make demo DATASET=occ3d`
 # has written the data), then the no-object weight.
 class_frequencies = [

@@ -1,4 +1,4 @@
-"""Class statistics of the paper configs (REFERENCE sec 4): K positive voxel counts turn on
+"""Class statistics of the paper configs (docs/design.md sec 4): K positive voxel counts turn on
 class-aware point sampling, and the CE class weights are checked against those counts."""
 import os.path as osp
 import sys

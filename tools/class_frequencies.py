@@ -13,10 +13,10 @@ Per class c = 0..K-1 (K = ``len(cfg.class_names)``, empty included) the table sh
 
 - the voxel count n_c and the fraction n_c / sum(n) over valid voxels (255 = ignored is counted
   apart and is in no fraction);
-- the CE class weight of REFERENCE sec 4, w_c = (1 / ln f_c) / (1 / ln f_0), computed with f the
-  raw voxel counts: w_c = ln(n_0) / ln(n_c) (with fractions the logarithms are negative and
+- the CE class weight of docs/design.md sec 4, w_c = (1 / ln f_c) / (1 / ln f_0), computed with
+  f the raw voxel counts: w_c = ln(n_0) / ln(n_c) (with fractions the logarithms are negative and
   the ratio is a different number; with counts, classes rarer than empty weigh more than 1, as
-  in the released weights). The released weights are in REFERENCE.md sec 4 and
+  in the released weights). The released weights are in docs/design.md sec 4 and
   configs/spot_occ_{nusc,kitti}.py: the KITTI ones are this formula on the SemanticKITTI
   training counts of public SSC code, to all 4 digits (see the tests); the nuScenes ones do not
   follow from the OpenOccupancy counts found in public code;
@@ -53,7 +53,7 @@ from trivial_baselines import gt_grids
 
 from projects.spot_occ.datasets.class_names import IGNORE_INDEX
 
-NO_OBJECT_WEIGHT = 0.1  # REFERENCE sec 4
+NO_OBJECT_WEIGHT = 0.1  # docs/design.md sec 4
 CRITERION_KEY = 'model.occ_head.criterion'
 
 
@@ -76,7 +76,7 @@ def count_labels(grids: Iterable[np.ndarray], num_classes: int) -> Tuple[np.ndar
 
 
 def ce_class_weights(counts: Sequence[int]) -> np.ndarray:
-    """(K,) CE weights ``ln(n_0) / ln(n_c)`` (REFERENCE sec 4 with f = counts, no-object not
+    """(K,) CE weights ``ln(n_0) / ln(n_c)`` (docs/design.md sec 4 with f = counts, no-object not
     included); NaN where undefined: n_c < 2, or every class when n_0 < 2."""
     counts = np.asarray(counts, np.float64)
     weights = np.full(counts.shape, np.nan)

@@ -3,7 +3,7 @@
     python tools/count_params.py CONFIG [--cfg-options key=value ...]
 
 The model is built without loading pretrained weights (``init_weights`` is not called). The
-groups of REFERENCE sec 8 are printed too: ``lss`` = image neck + view transformer,
+groups of docs/design.md sec 8 are printed too: ``lss`` = image neck + view transformer,
 ``sparse encoder`` = sparse encoder + sparse feature pyramid.
 """
 import argparse

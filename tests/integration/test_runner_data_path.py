@@ -123,7 +123,7 @@ def test_demo_train_batch_through_data_preprocessor(demo_root, train_batch):
 
 
 def check_sample_contract(sample, cfg, depth_step):
-    """Types, shapes and value ranges of one packed train sample (shared contract)."""
+    """Types, shapes and value ranges of one packed train sample (docs/design.md sec 1)."""
     num_cams, image_size = cfg.num_cameras, tuple(cfg.model.view_transformer.image_size)
     meta = sample.metainfo
     for key in MATRIX_KEYS:

@@ -1,4 +1,4 @@
-"""Tests of the sparse U-Net encoder: grid sizes of REFERENCE sec 1 at real resolution for both
+"""Tests of the sparse U-Net encoder: grid sizes of docs/design.md sec 1 at real resolution for both
 datasets, active-set behaviour and gradients."""
 import pytest
 import torch

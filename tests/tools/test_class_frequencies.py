@@ -153,7 +153,7 @@ def test_weights_on_hand_computed_counts():
 
 
 def test_released_kitti_weights_from_public_counts():
-    """REFERENCE sec 4's KITTI CE weights are ln(n_0) / ln(n_c) of the SemanticKITTI training
+    """docs/design.md sec 4's KITTI CE weights are ln(n_0) / ln(n_c) of the SemanticKITTI training
     voxel counts circulated in public SSC code (MonoScene onwards), to the 4 released digits."""
     counts = [
         5.41773033e09, 1.57835390e07, 1.25136000e05, 1.18809000e05, 6.46799000e05, 8.21951000e05,

@@ -1,6 +1,6 @@
 # SemanticKITTI SSC: left camera (image_2) at 384x1280, GT 256x256x32 at 0.2 m, velodyne frame.
 # Frames are scanned from data/semantickitti/sequences (or read from the pkls of
-# tools/create_data.py semantickitti via ann_file). REFERENCE sections 1, 5, 6.
+# tools/create_data.py semantickitti via ann_file). docs/design.md sections 1, 5, 6.
 dataset_type = 'SemanticKittiOccDataset'
 data_root = 'data/semantickitti/'
 class_names = [

@@ -1,5 +1,5 @@
 # nuScenes-Occupancy (OpenOccupancy labels): 6 cameras at 256x704, GT 512x512x40 at 0.2 m.
-# Info pkls: tools/create_data.py nuscenes-occ (REFERENCE sections 1, 5, 6).
+# Info pkls: tools/create_data.py nuscenes-occ (docs/design.md sections 1, 5, 6).
 dataset_type = 'NuScenesOccDataset'
 data_root = 'data/nuscenes/'
 occ_root = 'data/nuScenes-Occupancy'

@@ -1,4 +1,4 @@
-# Occ3D-nuScenes (REFERENCE section 10): 6 cameras at 256x704, GT 200x200x16 at 0.4 m over
+# Occ3D-nuScenes (docs/design.md sec 10): 6 cameras at 256x704, GT 200x200x16 at 0.4 m over
 # [-40, -40, -1, 40, 40, 5.4] m of the ego frame, 18 train ids (Occ3D free -> 0 empty, the 16
 # nuScenes classes keep their ids, others -> 17). Info pkls: tools/create_data.py occ3d.
 # train_mask says whether training ignores the GT outside mask_camera; a model trained with it

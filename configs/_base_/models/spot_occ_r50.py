@@ -1,4 +1,4 @@
-# The SPOT-Occ model (REFERENCE sec 1-4), at nuScenes sizes: ResNet-50 + SECONDFPN ->
+# The SPOT-Occ model (docs/design.md sec 1-4), at nuScenes sizes: ResNet-50 + SECONDFPN ->
 # LSS (camera-aware depth, 112 bins) -> sparse U-Net encoder -> sparse feature pyramid ->
 # SPOT head. Dataset configs override the sizes marked "dataset" (and the head's classes).
 # The names below avoid those of the dataset bases (num_classes, point_cloud_range, occ_size).
@@ -12,7 +12,7 @@ lss_grid_size = (128, 128, 10)  # dataset
 lss_range = [-51.2, -51.2, -5.0, 51.2, 51.2, 3.0]  # dataset: the GT range
 head_num_classes = 17  # dataset: empty + 16
 head_upsample_factor = 4  # dataset: GT grid / LSS grid
-# dataset: CE class weights (REFERENCE sec 4), empty first, then the no-object weight
+# dataset: CE class weights (docs/design.md sec 4), empty first, then the no-object weight
 head_class_weight = [
     1.0, 1.2244, 1.6567, 1.2806, 1.1255, 1.3806, 1.5154, 1.3407, 1.4544, 1.2753, 1.1851, 1.0037,
     1.2308, 1.0875, 1.0874, 1.0342, 1.0549, 0.1

@@ -1,4 +1,4 @@
-# AdamW with step decay x0.1 (REFERENCE sec 5): nuScenes, 24 epochs, steps at 20 and 23.
+# AdamW with step decay x0.1 (docs/design.md sec 5): nuScenes, 24 epochs, steps at 20 and 23.
 # lr 2e-4 is the paper's value (the released configs use 1e-4). Batch: 8 GPUs x 1 sample.
 lr = 2e-4
 max_epochs = 24

@@ -1,4 +1,4 @@
-# SemanticKITTI schedule (REFERENCE sec 5): the 24-epoch AdamW schedule run for 30 epochs with
+# SemanticKITTI schedule (docs/design.md sec 5): the 24-epoch AdamW schedule run for 30 epochs with
 # steps at 20 and 25.
 _base_ = ['./adamw_24e.py']
 

@@ -1,7 +1,7 @@
 """Class names, label maps and class weights of the two occupancy benchmarks.
 
 Label convention of every dense grid in this package: 0 = empty, 1..C-1 = classes,
-255 = ignored (REFERENCE sections 1, 4, 6).
+255 = ignored (docs/design.md sections 1, 4, 6).
 """
 from typing import Dict, Tuple
 

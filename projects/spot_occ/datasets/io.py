@@ -4,7 +4,7 @@ Every reader checks what it reads: a file that exists but is truncated, undecoda
 wrong dtype or holds impossible values raises :class:`CorruptFileError` naming the file and
 what is wrong; a missing file raises ``FileNotFoundError`` naming it.
 
-Formats (REFERENCE section 6):
+Formats (docs/design.md sec 6):
 
 - nuScenes-Occupancy ``.npy``: (R, 4) rows ``[z, y, x, label]`` of occupied voxels, or the
   velocity variant (R, 7) ``[z, y, x, vx, vy, vz, label]``. Label 0 is noise (ignored).

@@ -1,6 +1,6 @@
 """Reader and writer of the Occ3D-nuScenes label files (numpy only, no mmdet3d needed).
 
-Format (REFERENCE section 10): ``gts/{scene_name}/{sample_token}/labels.npz``, a numpy ``.npz``
+Format (docs/design.md sec 10): ``gts/{scene_name}/{sample_token}/labels.npz``, a numpy ``.npz``
 archive of three (200, 200, 16) uint8 arrays indexed ``[x, y, z]`` over
 [-40, -40, -1, 40, 40, 5.4] m of the ego frame at 0.4 m: ``semantics`` (Occ3D ids, 0 others,
 1..16 the nuScenes-Occupancy classes, 17 free), ``mask_lidar`` and ``mask_camera`` (0/1: the

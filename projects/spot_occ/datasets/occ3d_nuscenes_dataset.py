@@ -1,4 +1,4 @@
-"""Occ3D-nuScenes dataset: nuScenes cameras with Occ3D labels in the ego frame (REFERENCE
+"""Occ3D-nuScenes dataset: nuScenes cameras with Occ3D labels in the ego frame (docs/design.md
 section 10), and the RayIoU ray origins of every sample.
 
 Glossary: N cameras (6), T frames of one scene, K ray origins of one sample.
@@ -20,7 +20,7 @@ from .occ3d_io import occ3d_labels_path
 
 _SAMPLE_KEYS = ('token', 'lidar_path', 'scene_token', 'timestamp', 'cams', 'lidar2ego_translation',
                 'lidar2ego_rotation', 'ego2global_translation', 'ego2global_rotation')
-MAX_ORIGINS = 8  # RayIoU: at most 8 origins per sample (REFERENCE section 10)
+MAX_ORIGINS = 8  # RayIoU: at most 8 origins per sample (docs/design.md sec 10)
 ORIGIN_RANGE = 39.0  # m, RayIoU: origins within 39 m, i.e. inside the +-40 m grid
 
 
@@ -30,7 +30,7 @@ def ray_origins(ego2globals: np.ndarray,
                 max_origins: int = MAX_ORIGINS,
                 origin_range: float = ORIGIN_RANGE) -> np.ndarray:
     """The RayIoU origins of one frame: the LiDAR positions of its scene's frames, in its ego
-    frame (REFERENCE section 10).
+    frame (docs/design.md sec 10).
 
     A frame's LiDAR stands at ``inv(ego2global[current]) @ ego2global[t] @ lidar2ego[t] @ 0``.
     Those with ``|x| < origin_range`` and ``|y| < origin_range`` (inside the grid, less a
@@ -115,7 +115,7 @@ class Occ3DNuScenesDataset(NuScenesOccDataset):
       ``scene_token``, ``scene_name``, ``timestamp``.
 
     At build time it logs the ``train_mask`` of its pipeline's LoadOcc3DOccupancy (a model
-    trained with the camera mask and one without differ by many points, REFERENCE section 10).
+    trained with the camera mask and one without differ by many points, docs/design.md sec 10).
 
     Args:
         ann_file (str): the info pkl, relative to ``data_root`` unless absolute.

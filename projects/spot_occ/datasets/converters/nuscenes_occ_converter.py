@@ -1,6 +1,6 @@
 """nuScenes-Occupancy info pkls, from the nuScenes json tables or an OpenOccupancy pkl.
 
-The infos follow the mmdet3d 0.x layout read by :class:`NuScenesOccDataset` (REFERENCE
+The infos follow the mmdet3d 0.x layout read by :class:`NuScenesOccDataset` (docs/design.md
 section 6), with paths relative to the nuScenes root. Only samples whose occupancy file
 ``{occ_path}/scene_{scene_token}/occupancy/{lidar_token}.npy`` exists are kept.
 """

@@ -1,7 +1,7 @@
 """Occ3D-nuScenes info pkls from the nuScenes json tables and the Occ3D ``gts/`` folder.
 
 The infos follow the Occ3D challenge's layout that :class:`Occ3DNuScenesDataset` reads
-(REFERENCE section 10): the mmdet3d 0.x sample infos of :mod:`.nuscenes_occ_converter` (its
+(docs/design.md sec 10): the mmdet3d 0.x sample infos of :mod:`.nuscenes_occ_converter` (its
 table reading: cameras with ``sensor2lidar_*``, ``lidar2ego_*`` and the ``ego2global_*`` of
 every key frame, which the RayIoU origins are computed from) plus ``scene_name``, ``prev`` /
 ``next``, ``frame_idx`` (the sample's index in its scene) and ``occ_gt_path``

@@ -4,7 +4,7 @@
 builds a street in metres, voxelises it at any grid, renders the (scaled) real camera rig and a
 spinning LiDAR by ray casting; ``write_nuscenes_scene`` / ``write_kitti_scene`` /
 ``write_occ3d_frame`` store it in the nuScenes-Occupancy, SemanticKITTI and Occ3D-nuScenes
-layouts (REFERENCE sections 6 and 10). An Occ3D scene is a drive: one world seen from several
+layouts (docs/design.md sections 6 and 10). An Occ3D scene is a drive: one world seen from several
 places along the ego's lane (``ego_s``), its grid in the ego frame.
 """
 from .calibration import Camera, kitti_cameras, nuscenes_cameras

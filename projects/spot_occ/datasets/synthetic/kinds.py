@@ -120,7 +120,7 @@ class DatasetProfile:
             towards :attr:`SyntheticScene.seen` (SemanticKITTI labels come from aggregated
             future scans; unseen voxels are its ``invalid`` ones).
         frame (str): frame of the grid, the primitives and the cameras: ``'lidar'``
-            (nuScenes-Occupancy, SemanticKITTI) or ``'ego'`` (Occ3D, REFERENCE section 10; the
+            (nuScenes-Occupancy, SemanticKITTI) or ``'ego'`` (Occ3D, docs/design.md sec 10; the
             LiDAR then stands at ``lidar2ego``). Defaults to ``'lidar'``.
         rig (str): the sensor rig, ``'nuscenes'`` (6 cameras, LiDAR points ``x y z i ring``)
             or ``'kitti'`` (image_2, ``x y z i``). Defaults to ``'nuscenes'``.

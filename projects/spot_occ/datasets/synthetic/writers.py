@@ -1,4 +1,4 @@
-"""Write synthetic scenes in the real on-disk layouts (REFERENCE section 6).
+"""Write synthetic scenes in the real on-disk layouts (docs/design.md sec 6).
 
 nuScenes-Occupancy, under one data root::
 
@@ -148,7 +148,7 @@ def write_occ3d_frame(scene: SyntheticScene, data_root: str, timestamp: int, sce
 
     ``mask_camera`` / ``mask_lidar`` are the voxels the scene's cameras / LiDAR entered
     (:attr:`SyntheticScene.seen_camera`, ``seen_lidar``). The info follows the Occ3D
-    challenge's layout (REFERENCE section 10): the mmdet3d 0.x keys plus ``scene_name``,
+    challenge's layout (docs/design.md sec 10): the mmdet3d 0.x keys plus ``scene_name``,
     ``frame_idx``, ``prev`` / ``next`` (left empty here, :func:`link_frames` fills them) and
     ``occ_gt_path``; the ego pose is the frame's place along the drive.
 

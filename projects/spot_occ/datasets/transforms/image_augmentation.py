@@ -1,4 +1,4 @@
-"""Image-space augmentation (REFERENCE section 5) that keeps ``img_aug_matrix`` exact.
+"""Image-space augmentation (docs/design.md sec 5) that keeps ``img_aug_matrix`` exact.
 
 Train: resize by ``W / W0 + U(lo, hi)``, bottom crop (random horizontal offset) to the final
 size, horizontal flip with probability p, rotation by U(-deg, deg). Test: resize by

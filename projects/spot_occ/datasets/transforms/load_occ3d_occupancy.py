@@ -33,7 +33,7 @@ class LoadOcc3DOccupancy(BaseTransform):
             the loss ignores (``MaskSetCriterion`` draws its points among voxels != 255 only and
             its GT objects leave 255 out; so does DN); ``'none'`` supervises every voxel. No
             default: models trained with and without the camera mask differ by many mIoU points
-            on the masked metric (REFERENCE section 10). Test pipelines take ``'none'``: the
+            on the masked metric (docs/design.md sec 10). Test pipelines take ``'none'``: the
             metric applies the masks itself.
         grid_size (Sequence[int]): ``(X, Y, Z)``. Defaults to Occ3D's (200, 200, 16).
     """

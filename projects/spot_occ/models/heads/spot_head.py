@@ -128,7 +128,7 @@ class SPOTHead(BaseModule):
             None = ``'predicted'`` for spot / masked, ``'none'`` for dense.
         guidance_pooling (str, optional): how predicted masks reach a level, ``'mean'`` or
             ``'max'``; None = ``'mean'`` for spot (the paper does not say; Mask2Former's
-            rule), ``'max'`` for masked (SparseOcc's rule, REFERENCE sec. 9).
+            rule), ``'max'`` for masked (SparseOcc's rule, docs/design.md sec. 9).
         upsample_factor (int): GT / mask-grid resolution (4 nuScenes, 2 KITTI). Defaults to 4.
         dn_cfg (dict, optional): ``DNQueryGenerator`` config without ``num_classes`` and
             ``embed_dims`` (taken from here); None disables DN. Defaults to None.

@@ -1,4 +1,5 @@
-"""SparseOcc-style dense (masked) cross-attention, the baseline SPOT replaces (REFERENCE sec. 9).
+"""SparseOcc-style dense (masked) cross-attention, the baseline SPOT replaces (docs/design.md
+sec. 9).
 
 Glossary: B batch, Q queries, G = X * Y * Z cells of the level's dense grid, C channels.
 """

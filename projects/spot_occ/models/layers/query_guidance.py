@@ -7,7 +7,7 @@ A query may attend a level cell when its previous mask logits ``m_v = e . f_v`` 
 embedding ``e``, mask-grid voxel features ``f_v``) on the cell's active mask-grid voxels pass
 the pooling rule; a cell without active mask-grid voxels is never allowed:
 
-* ``'max'`` (SparseOcc, REFERENCE sec. 9): some voxel of the cell has ``sigmoid(m_v) >= 0.5``.
+* ``'max'`` (SparseOcc, docs/design.md sec. 9): some voxel of the cell has ``sigmoid(m_v) >= 0.5``.
   Needs the full (L, V_b) logits after every layer and a max-pool per layer.
 * ``'mean'`` (Mask2Former's rule, which downsamples the mask logits linearly, by bilinear
   interpolation, before the 0.5 threshold): the mean logit of the cell's voxels is ``>= 0``.

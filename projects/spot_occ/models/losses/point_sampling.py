@@ -1,4 +1,4 @@
-"""Choosing GT voxels on which mask losses and matching costs are evaluated (REFERENCE sec. 4).
+"""Choosing GT voxels on which mask losses and matching costs are evaluated (docs/design.md sec. 4).
 
 Glossary: N GT voxels (X * Y * Z at GT resolution), P points, K classes (empty included).
 Only valid voxels (label != 255) are ever drawn.

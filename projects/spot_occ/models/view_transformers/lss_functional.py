@@ -5,7 +5,7 @@ Glossary: B batch, N cameras, D depth bins, (H, W) augmented image size, (h, w) 
 size (H / downsample, W / downsample), P frustum points, V active voxels, C channels,
 (X, Y, Z) voxel grid shape.
 
-Geometry convention (shared contract): ``lidar2img @ [x, y, z, 1] = [u * d, v * d, d, 1]`` for
+Geometry convention (docs/design.md sec 1): ``lidar2img @ [x, y, z, 1] = [u * d, v * d, d, 1]`` for
 original-image pixel ``(u, v)`` at depth ``d``, with ``lidar2img = cam2img @ inv(cam2lidar)``;
 ``img_aug_matrix`` maps original pixels to augmented pixels through its top-left 2x2 block and
 its translation ``[:2, 3]``; ``bda_matrix`` maps lidar coordinates to augmented lidar
