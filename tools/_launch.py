@@ -4,7 +4,7 @@ import argparse
 import os
 import os.path as osp
 import sys
-from typing import List
+from typing import List, Optional
 
 from mmengine.config import DictAction
 
@@ -29,6 +29,23 @@ def add_common_args(parser: argparse.ArgumentParser) -> None:
         help='job launcher')
     # torchrun sets LOCAL_RANK in the environment; the deprecated launcher passes --local-rank.
     parser.add_argument('--local_rank', '--local-rank', type=int, default=0)
+
+
+def load_config(path: str, cfg_options: Optional[dict] = None):
+    """The config at ``path`` with ``--cfg-options`` merged, its ``custom_imports`` imported
+    and the default scope set: what every tool that builds from a config does first."""
+    from mmengine.config import Config
+    from mmengine.registry import init_default_scope
+    from mmengine.utils import import_modules_from_strings
+
+    import projects.spot_occ  # noqa: F401  (registers the components; compat fixes)
+    cfg = Config.fromfile(path)
+    if cfg_options:
+        cfg.merge_from_dict(cfg_options)
+    if cfg.get('custom_imports'):
+        import_modules_from_strings(**cfg.custom_imports)
+    init_default_scope(cfg.get('default_scope', 'mmdet3d'))
+    return cfg
 
 
 def prepare_config(args):

@@ -267,7 +267,7 @@ def read_results(path: str) -> dict:
 
 
 def write_results(path: str, results: dict) -> None:
-    from projects.spot_occ.datasets.io import write_json
+    from projects.spot_occ.atomic_files import write_json
     write_json(path, results)
 
 

@@ -47,8 +47,8 @@ import sys
 from typing import Iterable, Iterator, Sequence, Tuple
 
 import numpy as np
-from _launch import REPO_ROOT  # noqa: F401  (puts the repo root on sys.path)
-from mmengine.config import Config, DictAction
+from _launch import load_config  # (also puts the repo root on sys.path)
+from mmengine.config import DictAction
 from trivial_baselines import gt_grids
 
 from projects.spot_occ.datasets.class_names import IGNORE_INDEX
@@ -152,13 +152,7 @@ def main(argv=None) -> dict:
     if args.max_samples is not None and args.max_samples < 1:
         parser.error('--max-samples must be >= 1')
 
-    from mmengine.registry import init_default_scope
-
-    import projects.spot_occ  # noqa: F401  (registers the datasets and transforms)
-
-    cfg = Config.fromfile(args.config)
-    cfg.merge_from_dict(args.cfg_options)
-    init_default_scope(cfg.get('default_scope', 'mmdet3d'))
+    cfg = load_config(args.config, args.cfg_options)
     if 'class_names' not in cfg:
         raise ValueError(f'{args.config}: the config defines no class_names')
     names = list(cfg.class_names)
@@ -187,7 +181,7 @@ def main(argv=None) -> dict:
         class_frequencies=frequencies,
         class_weight=class_weight)
     if args.out:
-        from projects.spot_occ.datasets.io import write_json
+        from projects.spot_occ.atomic_files import write_json
         write_json(args.out, result)
         print(f'wrote {args.out}')
     return result

@@ -32,7 +32,7 @@ from typing import Dict, Iterator, List, Sequence, Tuple
 
 import numpy as np
 import torch
-from _launch import REPO_ROOT  # noqa: F401  (puts the repo root on sys.path)
+from _launch import load_config  # (also puts the repo root on sys.path)
 from class_frequencies import with_progress
 from mmengine.config import Config, DictAction
 
@@ -194,13 +194,8 @@ def parse_args(argv=None) -> argparse.Namespace:
 def main(argv=None) -> dict:
     args = parse_args(argv)
     from mmdet3d.registry import DATASETS, MODELS
-    from mmengine.registry import init_default_scope
 
-    import projects.spot_occ  # noqa: F401  (registers the model, datasets and transforms)
-
-    cfg = Config.fromfile(args.config)
-    cfg.merge_from_dict(args.cfg_options)
-    init_default_scope(cfg.get('default_scope', 'mmdet3d'))
+    cfg = load_config(args.config, args.cfg_options)
     model = MODELS.build(cfg.model).to(args.device).eval()
     if args.checkpoint:
         from mmengine.runner import load_checkpoint
@@ -227,7 +222,7 @@ def main(argv=None) -> dict:
           f'{"x".join(map(str, mask_shape))} x {factor} = GT grid, min_activity {min_activity}')
     print(format_table(result['classes'], result))
     if args.out:
-        from projects.spot_occ.datasets.io import write_json
+        from projects.spot_occ.atomic_files import write_json
         write_json(args.out, result)
         print(f'wrote {args.out}')
     return result

@@ -104,7 +104,7 @@ def main(argv=None) -> str:
     model = read_json(args.model)
     baselines = collect_baselines(model, args.baseline, args.baselines)
     if args.out:
-        from projects.spot_occ.datasets.io import write_json
+        from projects.spot_occ.atomic_files import write_json
         write_json(args.out, baselines)
     table = format_table({'model': model, **baselines}, args.classes)
     print(f'\n== demo summary ({args.title})\n{table}')

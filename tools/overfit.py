@@ -169,7 +169,7 @@ def main(argv=None) -> dict:
         trained=with_present_miou(trained, names, present))
     if is_main_process():
         print(format_report(result))
-        from projects.spot_occ.datasets.io import write_json
+        from projects.spot_occ.atomic_files import write_json
         out = args.out or osp.join(cfg.work_dir, 'overfit.json')
         write_json(out, result)
         print(f'wrote {out}')

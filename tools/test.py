@@ -49,7 +49,7 @@ def main(argv=None):
     if args.no_cameras:
         runner.logger.info(NO_CAMERAS_NOTE)
     if args.out and is_main_process():
-        from projects.spot_occ.datasets.io import write_json
+        from projects.spot_occ.atomic_files import write_json
         write_json(args.out, {k: float(v) for k, v in metrics.items()})
     return metrics
 

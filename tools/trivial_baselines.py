@@ -20,7 +20,7 @@ import argparse
 from typing import Dict, Iterator
 
 import numpy as np
-from _launch import REPO_ROOT  # noqa: F401  (puts the repo root on sys.path)
+from _launch import load_config  # (also puts the repo root on sys.path)
 from mmengine.config import DictAction
 
 METRIC_TYPES = ('OccupancyMetric', 'mmdet3d.OccupancyMetric')
@@ -105,14 +105,7 @@ def main(argv=None) -> Dict[str, Dict[str, float]]:
     parser.add_argument('--cfg-options', nargs='+', action=DictAction, default={})
     args = parser.parse_args(argv)
 
-    from mmengine.config import Config
-    from mmengine.registry import init_default_scope
-
-    import projects.spot_occ  # noqa: F401  (registers the datasets, transforms and metric)
-
-    cfg = Config.fromfile(args.config)
-    cfg.merge_from_dict(args.cfg_options)
-    init_default_scope(cfg.get('default_scope', 'mmdet3d'))
+    cfg = load_config(args.config, args.cfg_options)
     metric_cfg = occupancy_metric_cfg(cfg.test_evaluator, args.config)
     majority = majority_grid(gt_grids(cfg.train_dataloader.dataset), cfg.num_classes)
     test_set = gt_dataset(cfg.test_dataloader.dataset)
@@ -130,7 +123,7 @@ def main(argv=None) -> Dict[str, Dict[str, float]]:
         print(f'{name:10s} ' + '  '.join(f'{key} {scores[key]:6.2f}'
                                          for key in HEADLINE_KEYS if key in scores))
     if args.out:
-        from projects.spot_occ.datasets.io import write_json
+        from projects.spot_occ.atomic_files import write_json
         write_json(args.out, results)
     return results
 

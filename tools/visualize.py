@@ -13,7 +13,6 @@ C classes (0 = empty, 255 = ignored), N cameras, P occupied voxels, F fragments 
 import argparse
 import os
 import os.path as osp
-import sys
 from typing import Dict, Optional, Sequence, Tuple
 
 import matplotlib
@@ -24,8 +23,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.patches import Patch  # noqa: E402
 
-if __name__ == '__main__':
-    sys.path.insert(0, osp.dirname(osp.dirname(osp.abspath(__file__))))
+if __name__ == '__main__':  # `python tools/visualize.py`: tools/ is on the path, not the repo root
+    import _launch  # noqa: F401  (puts the repo root on sys.path)
 
 from projects.spot_occ.datasets.class_names import IGNORE_INDEX  # noqa: E402
 from projects.spot_occ.datasets.io import majority_vote  # noqa: E402
@@ -172,12 +171,12 @@ def _view_axes(azimuth: float, elevation: float) -> Tuple[np.ndarray, np.ndarray
     return right, up, view
 
 
-def project_points(points: np.ndarray,
-                   grid_shape: Sequence[int],
-                   image_size: Tuple[int, int],
-                   azimuth: float = 30.0,
-                   elevation: float = 40.0,
-                   distance: float = 1.6) -> Tuple[np.ndarray, np.ndarray, float]:
+def project_to_view(points: np.ndarray,
+                    grid_shape: Sequence[int],
+                    image_size: Tuple[int, int],
+                    azimuth: float = 30.0,
+                    elevation: float = 40.0,
+                    distance: float = 1.6) -> Tuple[np.ndarray, np.ndarray, float]:
     """Perspective projection of voxel-unit points onto an image that frames the whole grid.
 
     Args:
@@ -222,7 +221,7 @@ def render_voxels_3d(grid: np.ndarray,
                      background: Tuple[int, int, int] = (255, 255, 255)) -> np.ndarray:
     """Perspective render of occupied voxels as shaded squares with a z-buffer.
 
-    Every occupied voxel centre is projected (:func:`project_points`) and drawn as a square
+    Every occupied voxel centre is projected (:func:`project_to_view`) and drawn as a square
     about one voxel wide, its border darker; where squares overlap, the nearest fragment wins
     (sorted per pixel by depth, so the result does not depend on drawing order). Nearer
     voxels are drawn brighter.
@@ -249,7 +248,7 @@ def render_voxels_3d(grid: np.ndarray,
     if x.size == 0:
         return image.reshape(height, width, 3)
     centres = np.stack([x, y, z], axis=1) + 0.5  # (P, 3)
-    uv, depth, voxel_px = project_points(centres, grid.shape, image_size, azimuth, elevation)
+    uv, depth, voxel_px = project_to_view(centres, grid.shape, image_size, azimuth, elevation)
     half = max(int(round(voxel_px / 2)), 0)
     offsets = np.arange(-half, half + 1)
     du, dv = (a.reshape(-1) for a in np.meshgrid(offsets, offsets, indexing='ij'))  # (S,)
@@ -398,17 +397,8 @@ def _samples(args, cfg):
 
 def main(argv=None) -> None:
     args = parse_args(argv)
-    from mmengine.config import Config
-    from mmengine.registry import init_default_scope
-    from mmengine.utils import import_modules_from_strings
-
-    import projects.spot_occ  # noqa: F401  (registers the SPOT-Occ components)
-    cfg = Config.fromfile(args.config)
-    if args.cfg_options:
-        cfg.merge_from_dict(args.cfg_options)
-    if cfg.get('custom_imports'):
-        import_modules_from_strings(**cfg.custom_imports)
-    init_default_scope(cfg.get('default_scope', 'mmdet3d'))
+    from _launch import load_config
+    cfg = load_config(args.config, args.cfg_options)
     os.makedirs(args.out_dir, exist_ok=True)
     for idx, (class_names, meta, images, gt, pred) in enumerate(_samples(args, cfg)):
         fig = draw_figure(

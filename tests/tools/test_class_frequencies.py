@@ -18,8 +18,8 @@ from mmdet3d.registry import MODELS
 from mmengine.config import Config, DictAction
 from mmengine.registry import DefaultScope
 
-from projects.spot_occ.datasets.io import (load_nuscenes_occupancy, write_json,
-                                           write_nuscenes_occupancy)
+from projects.spot_occ.atomic_files import write_json
+from projects.spot_occ.datasets.io import load_nuscenes_occupancy, write_nuscenes_occupancy
 from projects.spot_occ.models.losses.point_sampling import class_point_weights
 from tests.conftest import REPO_ROOT
 from tools import make_demo_data

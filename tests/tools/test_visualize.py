@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from tools.visualize import (KITTI_COLOURS, NUSCENES_COLOURS, downsample_grid, draw_figure,
-                             palette_for, project_points, render_bev, render_voxels_3d)
+                             palette_for, project_to_view, render_bev, render_voxels_3d)
 
 PALETTE = np.array([[255, 255, 255], [255, 0, 0], [0, 255, 0], [0, 0, 255]], dtype=np.uint8)
 
@@ -27,7 +27,7 @@ def test_render_3d_draws_voxel_colour_at_its_projection():
     grid = np.zeros((8, 8, 8), dtype=np.uint8)
     grid[2, 5, 3] = 3
     image = render_voxels_3d(grid, PALETTE, image_size=(60, 80))
-    uv, _, _ = project_points(np.array([[2.5, 5.5, 3.5]]), grid.shape, (60, 80))
+    uv, _, _ = project_to_view(np.array([[2.5, 5.5, 3.5]]), grid.shape, (60, 80))
     col, row = np.round(uv[0]).astype(int)
     pixel = image[row, col].astype(int)
     assert pixel[2] > 0 and pixel[0] == 0 and pixel[1] == 0  # a shade of blue
@@ -39,7 +39,7 @@ def test_render_3d_nearest_voxel_wins_from_above():
     grid[3, 3, 1] = 1  # below
     grid[3, 3, 4] = 2  # above: nearer to a camera looking straight down
     image = render_voxels_3d(grid, PALETTE, image_size=(50, 50), elevation=90.0)
-    uv, _, _ = project_points(np.array([[3.5, 3.5, 4.5]]), grid.shape, (50, 50), elevation=90.0)
+    uv, _, _ = project_to_view(np.array([[3.5, 3.5, 4.5]]), grid.shape, (50, 50), elevation=90.0)
     col, row = np.round(uv[0]).astype(int)
     pixel = image[row, col].astype(int)
     assert pixel[1] > 0 and pixel[0] == 0 and pixel[2] == 0  # green (class 2), not red

@@ -328,7 +328,7 @@ def main(argv=None) -> dict:
             for scope, res in by_scope.items()
         })
     if args.json:
-        from projects.spot_occ.datasets.io import write_json
+        from projects.spot_occ.atomic_files import write_json
         write_json(args.json, flat)
     return flat
 

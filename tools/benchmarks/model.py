@@ -118,7 +118,7 @@ def instrument(model: torch.nn.Module, timer: StageTimer,
     return mapping
 
 
-def count_parameters(model: torch.nn.Module, mapping: Dict[str, str]) -> Dict[str, int]:
+def parameters_per_stage(model: torch.nn.Module, mapping: Dict[str, str]) -> Dict[str, int]:
     counts = defaultdict(int)
     for name, child in model.named_children():
         counts[mapping[name]] += sum(p.numel() for p in child.parameters())
@@ -207,18 +207,10 @@ def _stage_map(extra: Sequence[str]) -> Dict[str, str]:
 def build(args):
     """The model (eval mode, on the device) and a sample loader ``load(i) -> item``."""
     from mmdet3d.registry import DATASETS, MODELS
-    from mmengine.config import Config
-    from mmengine.registry import init_default_scope
     from mmengine.runner import load_checkpoint
-    from mmengine.utils import import_modules_from_strings
 
-    import projects.spot_occ  # noqa: F401  (registers the SPOT-Occ components)
-    cfg = Config.fromfile(args.config)
-    if args.cfg_options:
-        cfg.merge_from_dict(args.cfg_options)
-    if cfg.get('custom_imports'):
-        import_modules_from_strings(**cfg.custom_imports)
-    init_default_scope(cfg.get('default_scope', 'mmdet3d'))
+    from tools._launch import load_config
+    cfg = load_config(args.config, args.cfg_options)
     model = MODELS.build(cfg.model)
     if args.checkpoint:
         load_checkpoint(model, args.checkpoint, map_location='cpu')
@@ -288,7 +280,7 @@ def run(args) -> dict:
         warmup=args.warmup,
         random_inputs=args.random_inputs,
         child_stages=mapping,
-        parameters=count_parameters(model, mapping),
+        parameters=parameters_per_stage(model, mapping),
         median_ms=median_ms,
         **peak)
 
@@ -326,6 +318,6 @@ def main(argv: Optional[Sequence[str]] = None) -> dict:
     result = run(args)
     print(format_report(result))
     if args.json:
-        from projects.spot_occ.datasets.io import write_json
+        from projects.spot_occ.atomic_files import write_json
         write_json(args.json, result)
     return result

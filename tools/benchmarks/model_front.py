@@ -187,7 +187,7 @@ def main(argv=None) -> dict:
     for key in ('active LSS voxels', 'pyramid voxels (coarse to fine, mask features)'):
         print(f'{key}: {result[key]}')
     if args.json:
-        from projects.spot_occ.datasets.io import write_json
+        from projects.spot_occ.atomic_files import write_json
         write_json(args.json, result)
     return result
 

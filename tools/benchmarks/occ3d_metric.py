@@ -148,7 +148,7 @@ def main(argv=None) -> Dict[str, dict]:
     for key, res in results.items():
         print(f'{key:<16}{res["median_ms"]:>12.1f}{res["min_ms"]:>10.1f}')
     if args.json:
-        from projects.spot_occ.datasets.io import write_json
+        from projects.spot_occ.atomic_files import write_json
         write_json(args.json, results)
     return results
 

@@ -98,7 +98,7 @@ def main(argv=None):
           f'{result["threads"]} threads; data loading {result["load_median_s"]:.3f} s per batch '
           f'(pid {os.getpid()})')
     if args.json:
-        from projects.spot_occ.datasets.io import write_json
+        from projects.spot_occ.atomic_files import write_json
         write_json(args.json, result)
     return result
 

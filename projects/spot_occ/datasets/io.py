@@ -17,15 +17,13 @@ Every dense grid returned here is uint8 indexed ``[x, y, z]`` with 0 = empty, 25
 Glossary: R rows of a sparse file, (X, Y, Z) the dense grid shape, P points, F features per
 point, N cameras. Camera images: :mod:`.image_io`.
 """
-import json
-import os
 import os.path as osp
 import pickle
-import tempfile
-from typing import Callable, Dict, Mapping, Optional, Sequence, Tuple
+from typing import Dict, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
+from ..atomic_files import atomic_write
 from .calibration_checks import as_matrix, check_intrinsics, check_rigid
 from .class_names import IGNORE_INDEX, KITTI_LEARNING_MAP, KITTI_LEARNING_MAP_INV
 
@@ -81,28 +79,6 @@ def load_pickle(path: str):
     except Exception as err:  # damaged bytes make the unpickler raise almost any error type
         raise CorruptFileError(path,
                                f'not a readable pickle ({type(err).__name__}: {err})') from err
-
-
-def _atomic_write(path: str, write: Callable) -> None:
-    """Write through ``write(file)`` into a temporary file, then rename it onto ``path``."""
-    out_dir = osp.dirname(osp.abspath(path))
-    os.makedirs(out_dir, exist_ok=True)
-    fd, tmp_path = tempfile.mkstemp(dir=out_dir, prefix='.tmp_', suffix=osp.basename(path))
-    try:
-        with os.fdopen(fd, 'wb') as file:
-            write(file)
-        os.replace(tmp_path, path)
-    except BaseException:
-        if osp.exists(tmp_path):
-            os.remove(tmp_path)
-        raise
-
-
-def write_json(path: str, content) -> None:
-    """Write ``content`` as indented JSON, atomically: serialised first, then a temporary file
-    renamed onto ``path`` (a failure never leaves a half-written or clobbered file)."""
-    text = json.dumps(content, indent=2).encode()
-    _atomic_write(path, lambda file: file.write(text))
 
 
 def pack_bits(mask: np.ndarray) -> np.ndarray:
@@ -228,7 +204,7 @@ def write_nuscenes_occupancy(path: str, grid: np.ndarray) -> None:
     label = grid[x, y, z].astype(np.int64)
     label[label == IGNORE_INDEX] = 0
     rows = np.stack([z, y, x, label], axis=1).astype(np.int64)  # (R, 4)
-    _atomic_write(path, lambda file: np.save(file, rows))
+    atomic_write(path, lambda file: np.save(file, rows))
 
 
 def _lookup_table(mapping: Mapping[int, int], size: int) -> Tuple[np.ndarray, np.ndarray]:
@@ -316,7 +292,7 @@ def write_semantickitti_prediction(path: str,
         bad = [v for v in np.unique(flat).tolist() if not 0 <= v < table.size or not known[v]]
         raise ValueError(f'{path}: train ids {bad[:10]} are not in learning_map_inv')
     raw = table[flat].astype(np.uint16)
-    _atomic_write(path, lambda file: file.write(raw.tobytes()))
+    atomic_write(path, lambda file: file.write(raw.tobytes()))
 
 
 def _calib_text(path: str) -> str:

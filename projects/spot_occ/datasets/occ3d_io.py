@@ -18,8 +18,9 @@ from typing import Dict, Sequence
 
 import numpy as np
 
+from ..atomic_files import atomic_write
 from .class_names import OCC3D_FREE
-from .io import CorruptFileError, _atomic_write, require_file
+from .io import CorruptFileError, require_file
 
 OCC3D_SIZE = (200, 200, 16)
 OCC3D_RANGE = (-40.0, -40.0, -1.0, 40.0, 40.0, 5.4)
@@ -111,4 +112,4 @@ def write_occ3d_labels(path: str, semantics: np.ndarray, mask_lidar: np.ndarray,
             raise ValueError(f'{path}: {name} must be 0/1 of shape {semantics.shape}, got '
                              f'{mask.dtype} {mask.shape}')
         arrays[name] = mask.astype(np.uint8)
-    _atomic_write(path, lambda file: np.savez_compressed(file, **arrays))
+    atomic_write(path, lambda file: np.savez_compressed(file, **arrays))

@@ -4,8 +4,8 @@ mmengine's hook deletes the oldest kept checkpoint *before* writing the new one,
 one in place and then rewrites ``last_checkpoint``: a kill during the save can leave no usable
 checkpoint and ``last_checkpoint`` pointing at a partial file. Here the checkpoint is written
 to ``<name>.partial`` and renamed (``os.replace`` is atomic on one filesystem), then
-``last_checkpoint`` is replaced the same way, and only then are checkpoints beyond
-``max_keep_ckpts`` deleted. Other storage backends keep mmengine's behaviour.
+``last_checkpoint`` is replaced the same way (``atomic_files.atomic_write``), and only then are
+checkpoints beyond ``max_keep_ckpts`` deleted. Other storage backends keep mmengine's behaviour.
 """
 import os
 import os.path as osp
@@ -15,15 +15,7 @@ from mmengine.fileio import LocalBackend
 from mmengine.hooks import CheckpointHook
 from mmengine.registry import HOOKS
 
-
-def replace_text(path: str, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file and an atomic rename."""
-    partial = path + '.partial'
-    with open(partial, 'w') as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(partial, path)
+from ..atomic_files import atomic_write
 
 
 @HOOKS.register_module()
@@ -50,7 +42,8 @@ class AtomicCheckpointHook(CheckpointHook):
         os.replace(final + '.partial', final)
         self.last_ckpt = final
         runner.message_hub.update_info('last_ckpt', final)
-        replace_text(osp.join(runner.work_dir, 'last_checkpoint'), final)
+        atomic_write(
+            osp.join(runner.work_dir, 'last_checkpoint'), lambda f: f.write(final.encode()))
         self._prune(runner, step)
 
     def _prune(self, runner, step) -> None:

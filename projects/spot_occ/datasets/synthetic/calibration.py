@@ -86,7 +86,7 @@ def pose_matrix(quaternion_wxyz, translation) -> np.ndarray:
     return mat
 
 
-def resize_matrix(source_size: Tuple[int, int], img_size: Tuple[int, int]) -> np.ndarray:
+def scale_crop_cam_matrix(source_size: Tuple[int, int], img_size: Tuple[int, int]) -> np.ndarray:
     """(4, 4) left factor of ``cam2img``: scale by ``W / W_src``, crop the top to ``H`` rows.
 
     It acts on projective pixels ``[u * d, v * d, d, 1]``, so the row shift sits in column 2.
@@ -114,7 +114,7 @@ def nuscenes_cameras(img_size: Tuple[int, int], frame: str = 'lidar') -> List[Ca
     if frame not in ('lidar', 'ego'):
         raise ValueError(f'synthetic/calibration.py: frame must be lidar or ego, got {frame!r}')
     ego2lidar = np.linalg.inv(nuscenes_lidar2ego()) if frame == 'lidar' else np.eye(4)
-    resize = resize_matrix(NUSCENES_SOURCE_SIZE, img_size)
+    resize = scale_crop_cam_matrix(NUSCENES_SOURCE_SIZE, img_size)
     cameras = []
     for name, ((fx, fy, cx, cy), quat, trans) in NUSCENES_CAMERAS.items():
         cam2img = np.eye(4)
@@ -126,7 +126,7 @@ def nuscenes_cameras(img_size: Tuple[int, int], frame: str = 'lidar') -> List[Ca
 
 def kitti_projections(img_size: Tuple[int, int]) -> Dict[str, np.ndarray]:
     """P0..P3 (3, 4) scaled to ``img_size`` and Tr (3, 4), as written to ``calib.txt``."""
-    resize = resize_matrix(KITTI_SOURCE_SIZE, img_size)[:3, :3]
+    resize = scale_crop_cam_matrix(KITTI_SOURCE_SIZE, img_size)[:3, :3]
     mats = {k: resize @ np.asarray(p) for k, p in KITTI_P.items()}
     mats['Tr'] = np.asarray(KITTI_TR)
     return mats
