@@ -43,35 +43,17 @@ model = dict(
         criterion=dict(
             class_frequencies=class_frequencies, loss_cls=dict(class_weight=class_weight))))
 
-train_pipeline = [
-    dict(type='LoadMultiViewImages', num_cameras=_base_.num_cameras),
-    dict(
-        type='ImageAugmentation',
-        final_size=input_size,
-        is_train=True,
-        resize_jitter=(-0.06, 0.11),
-        flip_ratio=0.5,
-        rotate_range=(-5.4, 5.4)),
-    dict(type='LoadOccupancyGT', dataset='kitti', grid_size=occ_size),
-    dict(
-        type='BEVAugmentation',
-        point_cloud_range=point_cloud_range,
-        flip_x_ratio=0.5,
-        flip_y_ratio=0.5,
-        flip_z_ratio=0.5),
-    dict(
-        type='LoadDepthFromPoints',
-        num_features=_base_.num_point_features,
-        min_depth=depth_range[0],
-        max_depth=depth_range[1]),
-    dict(type='PackOccInputs'),
-]
-test_pipeline = [
-    dict(type='LoadMultiViewImages', num_cameras=_base_.num_cameras),
-    dict(type='ImageAugmentation', final_size=input_size, is_train=False),
-    dict(type='LoadOccupancyGT', dataset='kitti', grid_size=occ_size),
-    dict(type='PackOccInputs'),
-]
+# the base pipelines at the demo's sizes
+train_pipeline = _base_.train_pipeline
+test_pipeline = _base_.test_pipeline
+_sizes = dict(
+    ImageAugmentation=dict(final_size=input_size),
+    LoadOccupancyGT=dict(grid_size=occ_size),
+    BEVAugmentation=dict(point_cloud_range=point_cloud_range),
+    LoadDepthFromPoints=dict(min_depth=depth_range[0], max_depth=depth_range[1]))
+for _step in train_pipeline + test_pipeline:
+    _step.update(_sizes.get(_step['type'], {}))
+del _sizes, _step
 _dataset = dict(data_root=data_root)
 train_dataloader = dict(
     batch_size=2,
