@@ -1,7 +1,6 @@
 """Class statistics of the paper configs (docs/design.md sec 4): K positive voxel counts turn on
 class-aware point sampling, and the CE class weights are checked against those counts."""
 import os.path as osp
-import sys
 
 import numpy as np
 import pytest
@@ -11,11 +10,9 @@ from mmengine.config import Config
 from mmengine.registry import DefaultScope
 
 import projects.spot_occ  # noqa: F401
+from projects.spot_occ.datasets.class_statistics import ce_class_weights
 from projects.spot_occ.models.losses.point_sampling import class_point_weights
 from tests.conftest import REPO_ROOT
-
-sys.path.append(osp.join(REPO_ROOT, 'tools'))  # as tests/tools/test_class_frequencies.py does
-from class_frequencies import ce_class_weights  # noqa: E402
 
 PAPER_CONFIGS = ('spot_occ_nusc.py', 'spot_occ_kitti.py')
 

@@ -44,61 +44,18 @@ to keep the config's released CE weights).
 import argparse
 import itertools
 import sys
-from typing import Iterable, Iterator, Sequence, Tuple
+from typing import Iterable, Iterator, Sequence
 
 import numpy as np
 from _launch import load_config  # (also puts the repo root on sys.path)
 from mmengine.config import DictAction
-from trivial_baselines import gt_grids
 
 from projects.spot_occ.datasets.class_names import IGNORE_INDEX
+from projects.spot_occ.datasets.class_statistics import (ce_class_weights, count_labels, gt_grids,
+                                                         sampling_weights)
 
 NO_OBJECT_WEIGHT = 0.1  # docs/design.md sec 4
 CRITERION_KEY = 'model.occ_head.criterion'
-
-
-def count_labels(grids: Iterable[np.ndarray], num_classes: int) -> Tuple[np.ndarray, int, int]:
-    """Voxels per class over ``grids`` of uint8 labels (0..K-1, 255 ignored).
-
-    Returns:
-        tuple: (K,) int64 counts, the number of ignored voxels, the number of grids.
-    """
-    counts = np.zeros(256, np.int64)
-    num_grids = 0
-    for grid in grids:
-        counts += np.bincount(np.asarray(grid, np.uint8).reshape(-1), minlength=256)
-        num_grids += 1
-    unknown = np.nonzero(counts[num_classes:IGNORE_INDEX])[0] + num_classes
-    if unknown.size:
-        raise ValueError(f'class_frequencies.py: GT labels {unknown.tolist()} are >= the '
-                         f'{num_classes} classes of the config')
-    return counts[:num_classes], int(counts[IGNORE_INDEX]), num_grids
-
-
-def ce_class_weights(counts: Sequence[int]) -> np.ndarray:
-    """(K,) CE weights ``ln(n_0) / ln(n_c)`` (docs/design.md sec 4 with f = counts, no-object not
-    included); NaN where undefined: n_c < 2, or every class when n_0 < 2."""
-    counts = np.asarray(counts, np.float64)
-    weights = np.full(counts.shape, np.nan)
-    if counts[0] >= 2:
-        defined = counts >= 2
-        weights[defined] = np.log(counts[0]) / np.log(counts[defined])
-    return weights
-
-
-def sampling_weights(counts: Sequence[int]) -> np.ndarray:
-    """(K,) ``MaskSetCriterion`` draw weights of the classes, NaN where n_c = 0.
-
-    Absent classes have 1 / f = inf, never the minimum, so the present ones weigh as
-    ``class_point_weights`` gives them once the absent ones are dropped.
-    """
-    from projects.spot_occ.models.losses.point_sampling import class_point_weights
-    counts = np.asarray(counts, np.float64)
-    weights = np.full(counts.shape, np.nan)
-    present = counts > 0
-    if present.any():
-        weights[present] = class_point_weights(counts[present]).numpy()[:present.sum()]
-    return weights
 
 
 def format_table(names: Sequence[str], counts: np.ndarray, ignored: int, ce_weights: np.ndarray,

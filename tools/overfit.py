@@ -34,7 +34,8 @@ from typing import Dict, List, Sequence
 import numpy as np
 from _launch import add_common_args, prepare_config
 from mmengine.hooks import Hook
-from trivial_baselines import gt_grids
+
+from projects.spot_occ.datasets.class_statistics import gt_grids
 
 Metrics = Dict[str, float]
 

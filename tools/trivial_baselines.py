@@ -17,33 +17,15 @@ output switched off). So ``--out`` holds, per predictor, the keys and numbers of
 ``SC_Recall``, ``SSC_mIoU`` and ``IoU_<class>`` (percent).
 """
 import argparse
-from typing import Dict, Iterator
+from typing import Dict
 
 import numpy as np
 from _launch import load_config  # (also puts the repo root on sys.path)
 from mmengine.config import DictAction
 
+from projects.spot_occ.datasets.class_statistics import gt_dataset, gt_grids, majority_grid
+
 METRIC_TYPES = ('OccupancyMetric', 'mmdet3d.OccupancyMetric')
-
-
-def gt_dataset(dataset_cfg):
-    """The dataset of ``dataset_cfg`` with its pipeline cut down to its GT step
-    (``LoadOccupancyGT`` or ``LoadOcc3DOccupancy``, ``transforms.GT_LOADERS``)."""
-    from mmdet3d.registry import DATASETS
-
-    from projects.spot_occ.datasets.transforms import GT_LOADERS
-    steps = [step for step in dataset_cfg['pipeline'] if step['type'] in GT_LOADERS]
-    if not steps:
-        raise ValueError(f'the dataset pipeline has none of the GT steps {GT_LOADERS}')
-    return DATASETS.build(dict(dataset_cfg, pipeline=steps, test_mode=True))
-
-
-def gt_grids(dataset_cfg) -> Iterator[np.ndarray]:
-    """Yield the uint8 GT grids of a dataset config, loaded by its GT step."""
-    dataset = gt_dataset(dataset_cfg)
-    for index in range(len(dataset)):
-        yield np.asarray(dataset[index]['gt_occ'], dtype=np.uint8)
-
 
 # what a GT step gives the metric besides gt_occ: Occ3D's masks and RayIoU's origins
 SAMPLE_KEYS = ('gt_mask_camera', 'gt_mask_lidar', 'ray_origins')
@@ -59,19 +41,6 @@ def metric_sample(results: dict) -> dict:
             value = np.asarray(results[key])
             sample[key] = value.astype(bool) if key.startswith('gt_mask') else value
     return sample
-
-
-def majority_grid(grids, num_classes: int, ignore_index: int = 255) -> np.ndarray:
-    """(X, Y, Z) per-voxel most frequent valid class over ``grids`` (0 where never valid)."""
-    counts = None
-    for grid in grids:
-        if counts is None:
-            counts = np.zeros(grid.shape + (num_classes, ), np.int32)  # (X, Y, Z, C)
-        valid = grid != ignore_index
-        np.add.at(counts, (*np.nonzero(valid), grid[valid]), 1)
-    if counts is None:
-        raise ValueError('the training split is empty')
-    return counts.argmax(axis=-1).astype(np.uint8)
 
 
 def occupancy_metric_cfg(evaluator_cfg, config_path: str) -> dict:

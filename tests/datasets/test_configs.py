@@ -22,8 +22,12 @@ def test_config_variables(path):
     assert cfg.num_cameras == num_cameras
     extent = np.subtract(cfg.point_cloud_range[3:], cfg.point_cloud_range[:3])
     np.testing.assert_allclose(extent / np.array(cfg.occ_size), cfg.voxel_size)
-    assert cfg.val_evaluator == dict(
-        type='OccupancyMetric', num_classes=len(names), class_names=list(names))
+    if 'occ3d' in path:  # Occ3D's own scores, its rays cast through the config's range
+        assert cfg.val_evaluator == dict(
+            type='OccupancyMetric', benchmark='occ3d', point_cloud_range=cfg.point_cloud_range)
+    else:
+        assert cfg.val_evaluator == dict(
+            type='OccupancyMetric', num_classes=len(names), class_names=list(names))
     for loader in ('train_dataloader', 'val_dataloader', 'test_dataloader'):
         assert loader in cfg
     assert cfg.train_dataloader.dataset.pipeline == cfg.train_pipeline
