@@ -40,6 +40,11 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument('--only', nargs='+', help='run names to run (fnmatch patterns)')
     parser.add_argument('--dry-run', action='store_true', help='print the commands only')
     parser.add_argument('--report', action='store_true', help='tables only, run nothing')
+    parser.add_argument(
+        '--runs-only',
+        action='store_true',
+        help='train and test only: no latency or control measurement (e.g. for a second '
+        'process on other runs, whose timings would disturb each other)')
     parser.add_argument('--readme', help='write the tables into this file between its markers')
     return parser.parse_args(argv)
 
@@ -277,8 +282,13 @@ def selected(runs: List[dict], patterns: Optional[List[str]]) -> List[dict]:
     return [r for r in runs if any(fnmatch.fnmatch(r['name'], p) for p in patterns)]
 
 
-def run_grid(spec: dict, runs: List[dict], results: dict, runner: Runner) -> None:
-    """Train and test every run not in ``results`` yet (same commands), saving after each."""
+def run_grid(spec: dict,
+             runs: List[dict],
+             results: dict,
+             runner: Runner,
+             runs_only: bool = False) -> None:
+    """Train and test every run not in ``results`` yet (same commands), saving after each;
+    then the latencies and the controls, unless ``runs_only``."""
     ensure_data(spec, runs, runner)
     for index, run in enumerate(runs):
         commands = run_commands(spec, run)
@@ -289,8 +299,9 @@ def run_grid(spec: dict, runs: List[dict], results: dict, runner: Runner) -> Non
         print(f'[{index + 1}/{len(runs)}] {run["name"]}: training', flush=True)
         results['runs'][run['name']] = train_and_test(spec, run, commands, runner)
         write_results(spec['out'], results)
-    measure_latencies(spec, runs, results, runner)
-    measure_controls(spec, runs, results, runner)
+    if not runs_only:
+        measure_latencies(spec, runs, results, runner)
+        measure_controls(spec, runs, results, runner)
 
 
 def main(argv=None, runner: Runner = run_logged) -> dict:
@@ -304,7 +315,7 @@ def main(argv=None, runner: Runner = run_logged) -> dict:
                 print(f'{run["name"]} {step}: {" ".join(cmd[1:])}')
         return results
     if not args.report:
-        run_grid(spec, runs, results, runner)
+        run_grid(spec, runs, results, runner, args.runs_only)
     text = ablation_report.render(spec, results)
     print(text)
     if args.readme:

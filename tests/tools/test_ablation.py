@@ -144,3 +144,12 @@ def test_report_renders_and_replaces_only_its_block(tmp_path):
     with pytest.raises(SystemExit, match='markers'):
         (tmp_path / 'plain.md').write_text('no markers')
         ablation_report.write_between_markers(str(tmp_path / 'plain.md'), text)
+
+
+def test_runs_only_measures_no_latency_and_no_controls(tmp_path):
+    spec = _spec(tmp_path, main=dict(datasets=['kitti'], variants=['spot_dn'], seeds=[0]))
+    runner = FakeRunner({'kitti-spot_dn-s0': 12.0})
+    results = dict(runs={}, latency={})
+    ablation.run_grid(spec, ablation.expand_runs(spec), results, runner, runs_only=True)
+    assert [c[1] for c in runner.calls] == ['tools/train.py', 'tools/test.py']
+    assert results['latency'] == {} and 'controls' not in results
