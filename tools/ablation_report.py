@@ -42,11 +42,12 @@ LABELS = {
     'masked_dn': 'masked attention + DN',
     'spot_dn': 'SPOT-CA + DN (paper model)'
 }
-# (claim, arm A, arm B, expected sign of B - A, paper difference)
-CLAIMS = [('SPOT-CA raises mIoU (no DN)', 'masked', 'spot', 1, 0.64),
-          ('DN raises mIoU (SPOT-CA)', 'spot', 'spot_dn', 1, 0.42),
-          ('DN raises mIoU (masked attention)', 'masked', 'masked_dn', 1, 0.38),
-          ('SPOT-CA + DN beats the baseline', 'masked', 'spot_dn', 1, 1.06)]
+# (claim, metric, arm A, arm B, expected sign of B - A, paper difference)
+CLAIMS = [('SPOT-CA raises mIoU (no DN)', 'SSC_mIoU', 'masked', 'spot', 1, 0.64),
+          ('DN raises mIoU (SPOT-CA)', 'SSC_mIoU', 'spot', 'spot_dn', 1, 0.42),
+          ('DN raises mIoU (masked attention)', 'SSC_mIoU', 'masked', 'masked_dn', 1, 0.38),
+          ('SPOT-CA + DN beats the baseline', 'SSC_mIoU', 'masked', 'spot_dn', 1, 1.06),
+          ('DN raises the layer-1 LM-IoU (SPOT-CA)', 'LM_IoU_1', 'spot', 'spot_dn', 1, 25.3)]
 
 
 def _runs(results: dict, dataset: str, variant: str) -> List[dict]:
@@ -126,9 +127,9 @@ def claims_table(spec: dict, results: dict, datasets: Sequence[str]) -> List[str
     lines = [
         '| claim | paper | ' + ' | '.join(datasets) + ' |', '|---|---|' + '---|' * len(datasets)
     ]
-    for claim, a, b, sign, paper in CLAIMS:
+    for claim, metric, a, b, sign, paper in CLAIMS:
         cells = [
-            verdict(_values(results, d, a, 'SSC_mIoU'), _values(results, d, b, 'SSC_mIoU'), sign)
+            verdict(_values(results, d, a, metric), _values(results, d, b, metric), sign)
             for d in datasets
         ]
         lines.append(f'| {claim} | {paper:+.2f} | ' + ' | '.join(cells) + ' |')
@@ -226,7 +227,7 @@ def render(spec: dict, results: dict) -> str:
     ]
     for dataset in main_sets:
         parts += main_table(spec, results, dataset) + ['']
-    parts += ['Claims (B - A in SSC mIoU points, ours against the paper):', '']
+    parts += ['Claims (B - A in points of the metric, ours against the paper):', '']
     parts += claims_table(spec, results, main_sets) + ['']
     parts += ['#### Layer-wise mean IoU (paper Table layer_consistency)', '']
     parts += lm_iou_table(results, main_sets) + ['']
