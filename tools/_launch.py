@@ -84,6 +84,18 @@ def prepare_config(args):
     return cfg
 
 
+def close_distributed() -> None:
+    """Destroy the process group a distributed run opened, before the interpreter exits.
+
+    Left to interpreter shutdown, gloo's worker threads can be destroyed while still joinable
+    and the rank aborts ("terminate called without an active exception", exit -6) after a run
+    that finished: seen once in ``tools/dist_train.sh`` on 2 CPU ranks.
+    """
+    import torch.distributed as dist
+    if dist.is_available() and dist.is_initialized():
+        dist.destroy_process_group()
+
+
 def insert_after_step(pipeline: List[dict], *, after: str, step: dict, where: str) -> List[dict]:
     """``pipeline`` with ``step`` inserted right after its first step of type ``after``.
 

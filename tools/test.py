@@ -12,7 +12,7 @@ right after ``LoadMultiViewImages``), so the scores are those of the scene prior
 import argparse
 import os.path as osp
 
-from _launch import add_common_args, flatten_test_images, prepare_config
+from _launch import add_common_args, close_distributed, flatten_test_images, prepare_config
 
 NO_CAMERAS_NOTE = ('--no-cameras: every camera image was replaced by flat grey (FlatImages '
                    'after LoadMultiViewImages); these scores are of the scene prior alone')
@@ -51,6 +51,7 @@ def main(argv=None):
     if args.out and is_main_process():
         from projects.spot_occ.atomic_files import write_json
         write_json(args.out, {k: float(v) for k, v in metrics.items()})
+    close_distributed()
     return metrics
 
 

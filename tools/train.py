@@ -6,7 +6,7 @@
 import argparse
 import logging
 
-from _launch import add_common_args, prepare_config
+from _launch import add_common_args, close_distributed, prepare_config
 
 
 def parse_args(argv=None):
@@ -68,6 +68,7 @@ def main(argv=None):
 
     runner = Runner.from_cfg(cfg)
     runner.train()
+    close_distributed()
 
 
 if __name__ == '__main__':
