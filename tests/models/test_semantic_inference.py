@@ -1,10 +1,13 @@
 """The output stage: labels equal the voxel-by-voxel definition, whole cells decided exactly."""
+import itertools
+
 import pytest
 import torch
 
 from projects.spot_occ.models.layers import semantic_inference
 from projects.spot_occ.models.layers.position_encoding import grid_coords
-from projects.spot_occ.models.layers.semantic_inference import (_AxisCells, cell_labels,
+from projects.spot_occ.models.layers.semantic_inference import (_AxisCells, cell_bounds,
+                                                                cell_labels,
                                                                 semantic_from_sparse_masks)
 from projects.spot_occ.models.layers.sparse_trilinear import (dense_index_grid, interpolate_sparse,
                                                               linear_taps, trilinear_corners)
@@ -75,9 +78,9 @@ def test_decided_cells_equal_the_exact_path(monkeypatch):
     labels = semantic_from_sparse_masks(cls_logits, mask_logits, coords, shape, factor)
 
     probs = cls_logits.softmax(-1)[:, :-1]
-    dense = torch.zeros(*shape, 6)
-    dense[tuple(coords.t())] = mask_logits.t()
-    decided = cell_labels(probs, dense, dense)
+    padded = torch.full([s + 2 for s in shape] + [6], float('-inf'))
+    padded[tuple((coords + 1).t())] = mask_logits.t()
+    decided = cell_labels(probs, padded)
     assert (decided >= 0).float().mean() > 0.5 and (decided < 0).any()  # both paths run
 
     monkeypatch.setattr(semantic_inference, 'CELL_MARGIN', float('inf'))  # nothing decided
@@ -87,11 +90,33 @@ def test_decided_cells_equal_the_exact_path(monkeypatch):
     assert not ((labels.long() != expected) & (margin >= 1e-4)).any()
 
 
+def test_cell_bounds_are_the_least_and_greatest_active_corner():
+    """Against a brute-force loop over every cell's 8 corners, inactive corners skipped."""
+    gen = torch.Generator().manual_seed(0)
+    shape, num_queries = (4, 3, 2), 3
+    logits = torch.randn(*shape, num_queries, generator=gen)
+    active = torch.rand(shape, generator=gen) < 0.6
+    padded = torch.full([s + 2 for s in shape] + [num_queries], float('-inf'))
+    padded[1:-1, 1:-1, 1:-1][active] = logits[active]
+    before = padded.clone()
+    lo, hi = cell_bounds(padded)
+    assert torch.equal(padded, before)  # negated in place and restored
+    ref_lo, ref_hi = [], []
+    for cx, cy, cz in itertools.product(*[range(s + 1) for s in shape]):
+        corners = [(x, y, z) for x in {max(cx - 1, 0), min(cx, shape[0] - 1)}
+                   for y in {max(cy - 1, 0), min(cy, shape[1] - 1)}
+                   for z in {max(cz - 1, 0), min(cz, shape[2] - 1)} if active[x, y, z]]
+        values = torch.stack([logits[c] for c in corners]) if corners else None
+        inf = torch.full((num_queries, ), float('inf'))
+        ref_lo.append(inf if values is None else values.min(0).values)
+        ref_hi.append(-inf if values is None else values.max(0).values)
+    assert torch.equal(lo, torch.stack(ref_lo)) and torch.equal(hi, torch.stack(ref_hi))
+    assert lo.isinf().any() and not lo.isinf().all()  # both kinds of cell are covered
+
+
 def test_cell_without_active_corner_is_empty_and_no_voxels_give_zeros():
     probs = torch.full((2, 3), 1 / 3)
-    dense = torch.zeros(2, 2, 2, 2)
-    inactive = torch.full_like(dense, float('-inf'))
-    assert cell_labels(probs, inactive, -inactive).eq(0).all()
+    assert cell_labels(probs, torch.full((2, 2, 2, 2), float('-inf'))).eq(0).all()
     labels = semantic_from_sparse_masks(
         torch.zeros(2, 4), torch.zeros(2, 0), torch.zeros(0, 3, dtype=torch.long), (2, 3, 2), 2)
     assert labels.shape == (4, 6, 4) and not labels.any()

@@ -19,11 +19,14 @@ candidate class a (the argmax at the interval midpoints) and any other class b,
 ``score_a - score_b = sum_q (p_qa - p_qb) sigmoid_q >= sum_q [(p_qa - p_qb)^+ lo_q -
 (p_qb - p_qa)^+ hi_q]``: where this bound exceeds the margin for every b, all the cell's voxels
 take label a (two (R, Q) @ (Q, K) products per candidate class). Only undecided cells are
-upsampled: their 8 corner rows are gathered from the channels-last dense grid and lerped to an
-(f, f, f, Q) block, then the sigmoid and the class product, ``chunk_size`` voxels at a time.
-The host synchronises twice per call (the class counts, the undecided cells), never per chunk.
-Peak memory ~ 3 X Y Z Q floats + N (4 + 1 + 1) bytes + 3 chunk_size Q floats.
+upsampled: their 8 corner rows are gathered from the padded channels-last grid of the bounds
+(:func:`cell_bounds`) and lerped to an (f, f, f, Q) block, then the sigmoid and the class
+product, ``chunk_size`` voxels at a time. The host synchronises twice per call (the class
+counts, the undecided cells), never per chunk. Peak memory ~ 4 X Y Z Q floats (the padded
+grid, two scratch buffers, one bound; the other bound reuses a scratch buffer) + N (4 + 1 + 1)
+bytes + 3 chunk_size Q floats.
 """
+import math
 from typing import List, Sequence, Tuple
 
 import torch
@@ -76,22 +79,48 @@ def _class_scores(matrix: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
     return torch.mm(matrix.t(), rows.t())
 
 
-def _cell_reduce(grid: torch.Tensor, op) -> torch.Tensor:
-    """``op`` over every cell's corners: (X + 2, Y + 2, Z + 2, Q) -> (X + 1, Y + 1, Z + 1, Q).
+def cell_bounds(padded: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+    """Least and greatest active corner logit of every cell: (R, Q) each, +inf / -inf for a
+    cell without an active corner.
 
-    ``grid`` is the mask grid padded by one voxel of ``op``'s neutral value on every side
-    (-inf for the maximum, +inf for the minimum), so that a border cell, whose corners are one
-    voxel repeated, reduces over that voxel alone.
+    ``padded`` is the mask grid padded by one voxel on every side, -inf at inactive and padding
+    voxels, so that a maximum over a cell's 2 x 2 x 2 corners is over its active ones, and a
+    border cell, whose corners are one voxel repeated, reduces over that voxel alone. The
+    minimum is minus the maximum of the grid with its active logits negated (in place, then
+    restored; -inf stays). Three pairwise passes per bound, z first (the shortest axis), into
+    two scratch buffers shared by both bounds, the second bound's last pass into the first
+    buffer: a fresh output per pass is a page-faulted allocation (~80 MB each at nuScenes
+    size) that costs several times the pass itself on this CPU.
+
+    Args:
+        padded (torch.Tensor): (X + 2, Y + 2, Z + 2, Q).
     """
-    for axis in range(3):
-        size = grid.shape[axis]
-        grid = op(grid.narrow(axis, 0, size - 1), grid.narrow(axis, 1, size - 1))
-    return grid
+    num_queries = padded.shape[-1]
+    sizes = [list(padded.shape)]
+    for axis in (2, 1, 0):
+        sizes.append(list(sizes[-1]))
+        sizes[-1][axis] -= 1
+    after_z, after_y = padded.new_empty(sizes[1]), padded.new_empty(sizes[2])
+
+    def cell_max(grid: torch.Tensor, out: torch.Tensor) -> torch.Tensor:
+        for axis, buffer in zip((2, 1, 0), (after_z, after_y, out)):
+            size = grid.shape[axis]
+            grid = torch.maximum(
+                grid.narrow(axis, 0, size - 1), grid.narrow(axis, 1, size - 1), out=buffer)
+        return grid.view(-1, num_queries)
+
+    def negate_active(grid: torch.Tensor) -> torch.Tensor:  # in place, -inf stays -inf
+        return grid.neg_().nan_to_num_(posinf=float('-inf'))
+
+    highest = cell_max(padded, padded.new_empty(sizes[3]))
+    # the minimum's last pass reads after_y, so after_z's storage can hold its result
+    lowest = cell_max(negate_active(padded), after_z.view(-1)[:math.prod(sizes[3])].view(sizes[3]))
+    negate_active(padded)
+    return lowest.neg_(), highest
 
 
 def cell_labels(probs: torch.Tensor,
-                highest: torch.Tensor,
-                lowest: torch.Tensor,
+                padded: torch.Tensor,
                 margin: float = CELL_MARGIN) -> torch.Tensor:
     """(R,) long: the label of all voxels of a cell, -1 where the bound does not decide.
 
@@ -99,14 +128,12 @@ def cell_labels(probs: torch.Tensor,
 
     Args:
         probs (torch.Tensor): (Q, K) class probabilities.
-        highest (torch.Tensor): (X + 2, Y + 2, Z + 2, Q) mask logits padded by one voxel on
-            every side, -inf at inactive and padding voxels.
-        lowest (torch.Tensor): the same with +inf.
+        padded (torch.Tensor): (X + 2, Y + 2, Z + 2, Q) mask logits padded by one voxel on
+            every side, -inf at inactive and padding voxels (:func:`cell_bounds`).
         margin (float): least lower bound of ``score_a - score_b``.
     """
-    num_queries, num_classes = probs.shape
-    hi = _cell_reduce(highest, torch.maximum).view(-1, num_queries)  # (R, Q)
-    lo = _cell_reduce(lowest, torch.minimum).view(-1, num_queries)
+    num_classes = probs.shape[1]
+    lo, hi = cell_bounds(padded)  # (R, Q)
     empty = hi[:, 0] == float('-inf')
     hi, lo = hi.sigmoid_(), lo.sigmoid_()
     # max(0).indices: the first maximum, as argmax, and ~4x faster along dim 0 on CPU
@@ -131,17 +158,19 @@ def cell_labels(probs: torch.Tensor,
     return labels
 
 
-def _block_logits(dense: torch.Tensor, cells: torch.Tensor, axes: List[_AxisCells],
+def _block_logits(padded: torch.Tensor, cells: torch.Tensor, axes: List[_AxisCells],
                   cell_shape: Sequence[int]) -> torch.Tensor:
-    """(C, f, f, f, Q) upsampled logits of the slots of cells (flat indices into R)."""
+    """(C, f, f, f, Q) upsampled logits of the slots of cells (flat indices into R), inactive
+    corners counted as 0 (the activity normalises them away)."""
     index = from_linear(cells, cell_shape)
-    rows = dense.view(-1, dense.shape[-1])
-    corners = [[axis.low[i], axis.high[i]] for axis, i in zip(axes, index)]
+    rows = padded.view(-1, padded.shape[-1])
+    corners = [[axis.low[i] + 1, axis.high[i] + 1] for axis, i in zip(axes, index)]
     block = torch.stack([
         rows.index_select(
-            0, linear_index((corners[0][cx], corners[1][cy], corners[2][cz]), dense.shape[:3]))
+            0, linear_index((corners[0][cx], corners[1][cy], corners[2][cz]), padded.shape[:3]))
         for cx in (0, 1) for cy in (0, 1) for cz in (0, 1)
     ], 1).view(-1, 2, 2, 2, rows.shape[1])  # (C, x, y, z, Q)
+    block.masked_fill_(block == float('-inf'), 0.0)
     for dim, (axis, i) in enumerate(zip(axes, index)):
         upper = axis.upper[i]  # (C, f)
         view = [-1] + [1] * 4
@@ -224,23 +253,17 @@ def semantic_from_sparse_masks(cls_logits: torch.Tensor,
         return labels
     probs = cls_logits.softmax(-1)[:, :-1].to(mask_logits.dtype)  # (Q, K)
     voxels = linear_index(coords, shape)
-    rows = mask_logits.t().contiguous()  # (V, Q)
-    dense = mask_logits.new_zeros(shape[0] * shape[1] * shape[2], num_queries)
-    dense = dense.index_copy_(0, voxels, rows).view(*shape, num_queries)
-    padded = tuple(s + 2 for s in shape)
-    padded_voxels = linear_index(coords.long() + 1, padded)
-    highest, lowest = [
-        mask_logits.new_full((padded[0] * padded[1] * padded[2], num_queries),
-                             fill).index_copy_(0, padded_voxels, rows).view(*padded, num_queries)
-        for fill in (float('-inf'), float('inf'))
-    ]
+    padded_shape = tuple(s + 2 for s in shape)
+    padded = mask_logits.new_full(
+        (padded_shape[0] * padded_shape[1] * padded_shape[2], num_queries), float('-inf'))
+    padded.index_copy_(0, linear_index(coords.long() + 1, padded_shape), mask_logits.t())
+    padded = padded.view(*padded_shape, num_queries)  # -inf at inactive and padding voxels
     axes = [_AxisCells(size, factor, device) for size in shape]
 
     activity = _activity(mask_logits.new_zeros(shape), voxels, axes)  # (fX, fY, fZ)
     keep = activity >= min_activity
 
-    decided = cell_labels(probs, highest, lowest).view(cell_shape)
-    del highest, lowest
+    decided = cell_labels(probs, padded).view(cell_shape)
     labels.copy_(torch.where(keep, _voxel_labels(decided, axes).clamp(min=0), 0))
 
     undecided = (decided.view(-1) < 0).nonzero().squeeze(1)
@@ -248,7 +271,7 @@ def semantic_from_sparse_masks(cls_logits: torch.Tensor,
     flat_keep = torch.cat((keep.view(-1), keep.new_zeros(1)))
     for cells in undecided.split(max(1, chunk_size // factor**3)):
         target = _block_targets(cells, axes, cell_shape, out_shape, flat_labels.numel() - 1)
-        masks = _block_logits(dense, cells, axes, cell_shape).view(-1, num_queries)
+        masks = _block_logits(padded, cells, axes, cell_shape).view(-1, num_queries)
         masks.div_(flat_activity[target.clamp(max=flat_activity.numel() -
                                               1)].clamp(min=min_activity)[:, None])
         best = _class_scores(probs, masks.sigmoid_()).max(0).indices.to(torch.uint8)
