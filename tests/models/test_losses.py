@@ -9,6 +9,7 @@ import projects.spot_occ  # noqa: F401
 from projects.spot_occ.models.layers.position_encoding import grid_coords
 from projects.spot_occ.models.layers.semantic_inference import semantic_from_sparse_masks
 from projects.spot_occ.models.layers.sparse_trilinear import (dense_index_grid, interpolate_sparse,
+                                                              interpolate_sparse_rows,
                                                               trilinear_corners)
 from projects.spot_occ.models.losses.mask_set_criterion import MaskEmbeddings
 from projects.spot_occ.models.losses.point_sampling import (class_point_weights,
@@ -47,6 +48,21 @@ def test_inactive_regions_are_empty_and_active_values_normalised():
         min_activity=0.5,
         inactive_value=-20.0)
     assert out.tolist() == [[3.0, 3.0, -20.0]]
+
+
+def test_voxel_major_interpolation_equals_the_transposed_one():
+    torch.manual_seed(0)
+    feats = torch.randn(15, 5, dtype=torch.float64, requires_grad=True)
+    coords = grid_coords(SHAPE)[torch.randperm(24)[:15]]
+    cells, weights = trilinear_corners(torch.rand(40, 3) * torch.tensor(SHAPE), SHAPE)
+    rows = dense_index_grid(coords, SHAPE)[cells]  # some corners inactive, some points empty
+    out = interpolate_sparse_rows(feats, rows, weights.double(), 0.5, -7.0)
+    ref = interpolate_sparse(feats.t(), rows, weights.double(), 0.5, -7.0).t()
+    assert (ref == -7.0).any() and (ref != -7.0).any()
+    torch.testing.assert_close(out, ref)
+    grad, = torch.autograd.grad(out.square().sum(), feats)
+    ref_grad, = torch.autograd.grad(ref.square().sum(), feats)
+    torch.testing.assert_close(grad, ref_grad)
 
 
 def test_semantic_inference_matches_pointwise_reference():
@@ -147,6 +163,30 @@ def test_mask_embeddings_give_the_losses_and_grads_of_their_voxel_logits():
         torch.testing.assert_close(by_embed[key], by_logits[key], atol=1e-5, rtol=1e-5)
     torch.testing.assert_close(grad_embed, grad_logits, atol=1e-5, rtol=1e-5)
     assert not targets[0].uniform.active.all()  # the check covers inactive points
+
+
+def test_matching_and_losses_run_in_float32_under_autocast():
+    """bf16 inputs under CPU bf16 autocast give the float32 losses of the same (bf16-valued)
+    inputs exactly, and float32 gradients reach the bf16 embeddings."""
+    torch.manual_seed(0)
+    criterion = _criterion(class_frequencies=[0.6, 0.3, 0.1])
+    coords = grid_coords(SHAPE)
+    gt = torch.randint(0, 3, [s * FACTOR for s in SHAPE], dtype=torch.uint8)
+    feats, cls_scores = torch.randn(coords.shape[0], 5).bfloat16(), torch.randn(1, 4, 4).bfloat16()
+    embed = torch.randn(4, 5).bfloat16().requires_grad_()
+    torch.manual_seed(1)
+    reference = criterion(cls_scores.float(), [MaskEmbeddings(embed.float())],
+                          [criterion.build_targets(gt, coords, SHAPE, feats.float())])
+    torch.manual_seed(1)
+    with torch.autocast('cpu', dtype=torch.bfloat16):
+        targets = [criterion.build_targets(gt, coords, SHAPE, feats)]
+        losses = criterion(cls_scores, [MaskEmbeddings(embed)], targets)
+    assert targets[0].uniform.feats.dtype == torch.float32
+    for key in reference:
+        assert losses[key].dtype == torch.float32
+        torch.testing.assert_close(losses[key], reference[key], atol=0, rtol=0)
+    sum(losses.values()).backward()
+    assert embed.grad.dtype == torch.bfloat16 and torch.isfinite(embed.grad).all()
 
 
 def test_mask_embeddings_need_targets_with_features():

@@ -35,6 +35,10 @@ def test_transposed_upsample_equals_dense_conv_transpose():
     dense = F.conv_transpose3d(coarse.to_dense(), dense_weight, stride=2)  # (B, 5, 8, 8, 6)
     b, x, y, z = fine.long().unbind(1)
     torch.testing.assert_close(out, dense[b, :, x, y, z], atol=1e-5, rtol=1e-5)
+    # a shuffled subset of the children (the pyramid without generate_children) reads the same
+    subset = torch.randperm(fine.shape[0])[:fine.shape[0] // 3]
+    torch.testing.assert_close(
+        sparse_voxel_ops.transposed_upsample(coarse, fine[subset], weight, (2, 2, 2)), out[subset])
 
 
 def test_transposed_upsample_raises_on_missing_parent():

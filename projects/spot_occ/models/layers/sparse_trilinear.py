@@ -90,3 +90,32 @@ def interpolate_sparse(values: torch.Tensor,
         out = out + picked * weights[..., corner]  # (R, P)
     out = out / activity.clamp(min=1e-6)
     return torch.where(activity >= min_activity, out, out.new_full((), inactive_value))
+
+
+def interpolate_sparse_rows(feats: torch.Tensor,
+                            rows: torch.Tensor,
+                            weights: torch.Tensor,
+                            min_activity: float = 0.5,
+                            inactive_value: float = 0.0) -> torch.Tensor:
+    """:func:`interpolate_sparse` of voxel-major features, one row per point.
+
+    The same numbers as ``interpolate_sparse(feats.t(), rows, weights, ...).t()``, computed
+    as one gather of the (P, 8) corner rows of the (V, C) features and a (1, 8) x (8, C)
+    product per point, without transposing the features (a copy of all of them per corner).
+
+    Args:
+        feats (torch.Tensor): (V, C) features of the active voxels.
+        rows (torch.Tensor): (P, 8) long rows into V, -1 for inactive corners.
+        weights (torch.Tensor): (P, 8) trilinear corner weights.
+        min_activity (float): points below it get ``inactive_value``. Defaults to 0.5.
+        inactive_value (float): value of empty points. Defaults to 0.
+
+    Returns:
+        torch.Tensor: (P, C).
+    """
+    weights = weights * (rows >= 0)
+    activity = weights.sum(-1, keepdim=True)  # (P, 1)
+    corners = feats.index_select(0, rows.clamp(min=0).reshape(-1)).view(*rows.shape, -1)
+    out = torch.bmm(weights.to(feats.dtype)[:, None], corners)[:, 0]  # (P, C)
+    out = out / activity.clamp(min=1e-6)
+    return torch.where(activity >= min_activity, out, out.new_full((), inactive_value))

@@ -33,7 +33,8 @@ from mmengine.structures import InstanceData
 from torch import nn
 
 from ..heads.dn_query_generator import gt_object_labels
-from ..layers.sparse_trilinear import dense_index_grid, interpolate_sparse, trilinear_corners
+from ..layers.sparse_trilinear import (dense_index_grid, interpolate_sparse,
+                                       interpolate_sparse_rows, trilinear_corners)
 from .point_sampling import class_point_weights, gt_voxels_to_grid_points, sample_valid_voxels
 
 Assignment = Tuple[torch.Tensor, torch.Tensor]
@@ -76,6 +77,13 @@ class MaskEmbeddings:
 
 
 Masks = Union[torch.Tensor, MaskEmbeddings]
+
+
+def _float_masks(masks: Masks) -> Masks:
+    """``masks`` in float32 (the same object when they already are)."""
+    if isinstance(masks, MaskEmbeddings):
+        return masks if masks.embed.dtype == torch.float32 else MaskEmbeddings(masks.embed.float())
+    return masks.float()
 
 
 @dataclass
@@ -153,8 +161,8 @@ class MaskSetCriterion(nn.Module):
         if mask_feats is not None:
             activity = (weights * (point_set.rows >= 0)).sum(-1)  # (P,)
             point_set.active = activity >= self.min_activity
-            point_set.feats = interpolate_sparse(mask_feats.t(), point_set.rows, weights,
-                                                 self.min_activity, 0.0).t()  # (P, C)
+            point_set.feats = interpolate_sparse_rows(mask_feats, point_set.rows, weights,
+                                                      self.min_activity)  # (P, C)
         return point_set
 
     def build_targets(self,
@@ -181,10 +189,12 @@ class MaskSetCriterion(nn.Module):
         draws = (sample_valid_voxels(gt_flat, self.num_matching_points),
                  sample_valid_voxels(gt_flat, self.num_candidates, self.point_weights),
                  sample_valid_voxels(gt_flat, self.num_points - self.num_uncertain))
-        sets = [
-            self._point_set(d, gt_flat, gt_occ.shape, index_grid, mask_shape, mask_feats)
-            for d in draws
-        ]
+        with torch.autocast(gt_occ.device.type, enabled=False):  # float32, as the losses
+            feats = None if mask_feats is None else mask_feats.float()
+            sets = [
+                self._point_set(d, gt_flat, gt_occ.shape, index_grid, mask_shape, feats)
+                for d in draws
+            ]
         return SampleTargets(gt_object_labels(gt_occ, self.num_classes), *sets)
 
     def _point_logits(self,
@@ -223,7 +233,9 @@ class MaskSetCriterion(nn.Module):
         uncertain candidates of each mask, then the sample's uniform points."""
         cand, uni = targets.candidates, targets.uniform
         cand_logits = self._point_logits(masks, cand, query_index)  # (M, P_c)
-        picked = (-cand_logits.detach().abs()).topk(self.num_uncertain, dim=1).indices  # (M, P_u)
+        # the order of the picked points is immaterial to the losses: unsorted top-k is 2x faster
+        picked = (-cand_logits.detach().abs()).topk(
+            self.num_uncertain, dim=1, sorted=False).indices  # (M, P_u)
         logits = torch.cat(
             (cand_logits.gather(1, picked), self._point_logits(masks, uni, query_index)), 1)
         num = query_index.numel()
@@ -251,7 +263,19 @@ class MaskSetCriterion(nn.Module):
 
         Returns:
             dict[str, torch.Tensor]: ``loss_cls``, ``loss_mask``, ``loss_dice``.
+
+        Under autocast, matching and losses run in float32 with autocast off (as Mask2Former's
+        matcher does): a bfloat16 point logit keeps about 3 digits, and a matching cost summed
+        over thousands of points in bfloat16 is not a cost the assigner can rank.
         """
+        with torch.autocast(cls_scores.device.type, enabled=False):
+            return self._losses(cls_scores.float(), [_float_masks(m) for m in mask_logits], targets,
+                                assignments, query_valid)
+
+    def _losses(self, cls_scores: torch.Tensor, mask_logits: List[Masks],
+                targets: List[SampleTargets], assignments: Optional[List[Assignment]],
+                query_valid: Optional[torch.Tensor]) -> Dict[str, torch.Tensor]:
+        """:meth:`forward` in the inputs' dtype."""
         batch, num_queries = cls_scores.shape[:2]
         class_targets = cls_scores.new_full((batch, num_queries),
                                             self.num_classes,

@@ -61,12 +61,11 @@ def transposed_upsample(coarse: SparseVoxels, fine_coords: torch.Tensor, weight:
                          'active parent voxel at the coarser level')
     remainder = (fine_coords % strides).long()  # (V_f, 4)
     offsets = linear_index(remainder[:, 1:], stride)  # (V_f,) position inside the parent
-    gathered = coarse.feats[parents]  # (V_f, C_in)
-    out = gathered.new_zeros(fine_coords.shape[0], weight.shape[2])
-    for offset in range(weight.shape[0]):
-        rows = (offsets == offset).nonzero(as_tuple=True)[0]
-        out = out.index_copy(0, rows, gathered[rows] @ weight[offset])
-    return out
+    num_offsets, in_channels, out_channels = weight.shape
+    # every parent through every offset's matrix as one GEMM, (V_c, S * C_out), then each fine
+    # voxel picks its (parent, offset) row: no per-offset loop and no copies of the output
+    children = coarse.feats @ weight.permute(1, 0, 2).reshape(in_channels, -1)
+    return children.view(-1, out_channels).index_select(0, parents * num_offsets + offsets)
 
 
 def child_voxels(coarse_coords: torch.Tensor, stride: Sequence[int],
