@@ -12,7 +12,10 @@ from _launch import add_common_args, close_distributed, prepare_config
 def parse_args(argv=None):
     parser = argparse.ArgumentParser(description='Train a SPOT-Occ model')
     parser.add_argument('config', help='train config file path')
-    parser.add_argument('--amp', action='store_true', help='automatic mixed precision (GPU only)')
+    parser.add_argument(
+        '--amp',
+        action='store_true',
+        help='mixed precision: fp16 with a loss scaler on CUDA, bf16 on CPU')
     parser.add_argument(
         '--auto-scale-lr',
         action='store_true',
@@ -28,31 +31,38 @@ def parse_args(argv=None):
     return parser.parse_args(argv)
 
 
+def _enable_amp(cfg, cuda: bool) -> None:
+    """``--amp``: mmengine's ``AmpOptimWrapper`` (fp16, dynamic loss scale) on CUDA; on CPU
+    ``AutocastOptimWrapper`` (bf16 autocast, no scaler; fast where the CPU has AMX or AVX-512
+    BF16)."""
+    from mmengine.logging import print_log
+
+    wrapper = cfg.optim_wrapper.get('type', 'OptimWrapper')  # mmengine's default
+    if wrapper in ('AmpOptimWrapper', 'AutocastOptimWrapper'):
+        print_log(
+            f'--amp: the config already uses {wrapper}', logger='current', level=logging.WARNING)
+        return
+    if wrapper != 'OptimWrapper':
+        raise SystemExit(f'--amp needs the optimizer wrapper type OptimWrapper, got {wrapper}')
+    if cuda:
+        cfg.optim_wrapper.type = 'AmpOptimWrapper'
+        cfg.optim_wrapper.loss_scale = 'dynamic'
+        if cfg.optim_wrapper.get('clip_grad'):  # fp16 overflow is the loss scaler's to skip
+            cfg.optim_wrapper.clip_grad.error_if_nonfinite = False
+    else:
+        cfg.optim_wrapper.type = 'AutocastOptimWrapper'
+    print_log(f'--amp: {cfg.optim_wrapper.type}', logger='current')
+
+
 def main(argv=None):
     args = parse_args(argv)
     import torch
-    from mmengine.logging import print_log
     from mmengine.runner import Runner
 
     cfg = prepare_config(args)
 
     if args.amp:
-        if not torch.cuda.is_available():
-            raise SystemExit('--amp needs a CUDA device; this machine has none.')
-        optim_wrapper = cfg.optim_wrapper.type
-        if optim_wrapper == 'AmpOptimWrapper':
-            print_log(
-                'AMP training is already enabled in your config.',
-                logger='current',
-                level=logging.WARNING)
-        else:
-            assert optim_wrapper == 'OptimWrapper', (
-                f'`--amp` is only supported when the optimizer wrapper type is `OptimWrapper` '
-                f'but got {optim_wrapper}.')
-            cfg.optim_wrapper.type = 'AmpOptimWrapper'
-            cfg.optim_wrapper.loss_scale = 'dynamic'
-        if cfg.optim_wrapper.get('clip_grad'):  # fp16 overflow is the loss scaler's to skip
-            cfg.optim_wrapper.clip_grad.error_if_nonfinite = False
+        _enable_amp(cfg, torch.cuda.is_available())
 
     if args.auto_scale_lr:
         if 'auto_scale_lr' not in cfg or 'base_batch_size' not in cfg.auto_scale_lr:

@@ -61,6 +61,31 @@ def test_training_step_under_autocast_is_finite_everywhere(device):
     assert not missing, f'parameters without a finite gradient: {missing}'
 
 
+def test_autocast_optim_wrapper_trains_in_bfloat16_without_a_scaler():
+    from mmdet3d.registry import OPTIM_WRAPPERS
+    from mmengine.optim import OptimWrapper
+
+    model = torch.nn.Linear(4, 2)
+    wrapper = OPTIM_WRAPPERS.build(
+        dict(type='AutocastOptimWrapper', optimizer=torch.optim.SGD(model.parameters(), lr=0.1)))
+    before = model.weight.detach().clone()
+    with wrapper.optim_context(model):
+        assert torch.is_autocast_enabled('cpu')
+        assert torch.get_autocast_dtype('cpu') == torch.bfloat16
+        out = model(torch.ones(3, 4))
+    assert out.dtype == torch.bfloat16 and not torch.is_autocast_enabled('cpu')
+    wrapper.update_params(out.float().square().sum())
+    assert not torch.equal(model.weight, before) and model.weight.dtype == torch.float32
+    plain = OptimWrapper(torch.optim.SGD(model.parameters(), lr=0.1))
+    plain.load_state_dict(wrapper.state_dict())  # no loss-scaler state to carry
+    with pytest.raises(ValueError, match='bfloat16'):
+        OPTIM_WRAPPERS.build(
+            dict(
+                type='AutocastOptimWrapper',
+                dtype='float16',
+                optimizer=torch.optim.SGD(model.parameters(), lr=0.1)))
+
+
 def test_prototype_attention_under_autocast_equals_float32():
     gen = torch.Generator().manual_seed(0)
     query, key, value = [torch.randn(3, n, 16, generator=gen).bfloat16() for n in (20, 500, 500)]

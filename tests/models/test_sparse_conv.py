@@ -68,3 +68,44 @@ def test_sparse_grids_and_disabled_threshold_run_spconv(monkeypatch):
     conv_all.dense_threshold = 0.0
     conv_all(tensor)
     assert len(calls) == 1  # only the module with threshold 0 took the dense path
+
+
+def _whole_grid(shape, channels, seed=0):
+    """Every cell of a (2, *shape) grid, in C order, as a SparseConvTensor."""
+    voxels = SparseVoxels.random(
+        shape,
+        2 * shape[0] * shape[1] * shape[2],
+        channels,
+        torch.Generator().manual_seed(seed),
+        batch_size=2)
+    order = voxels.linear_ids().argsort()
+    return spconv.SparseConvTensor(voxels.feats[order], voxels.coords[order], list(shape), 2)
+
+
+@pytest.mark.parametrize('kind, kwargs', [
+    ('SubMConv3d', dict(kernel_size=3, padding=1)),
+    ('SparseConv3d', dict(kernel_size=3, stride=2, padding=1)),
+])
+def test_dense_path_computes_in_bfloat16_under_cpu_autocast(kind, kwargs):
+    """Under CPU bf16 autocast the dense path convolves in bf16 and returns float32 features
+    within bf16 rounding of the float32 path (3 significant digits, 16 inputs per output)."""
+    conv = getattr(sparse_conv, kind)(16, 8, bias=True, **kwargs)
+    x = _whole_grid((8, 6, 4), 16)
+    reference = conv(x).features
+    with torch.autocast('cpu', dtype=torch.bfloat16):
+        out = conv(x).features
+    assert out.dtype == torch.float32
+    assert not torch.equal(out, reference)  # it did run in bf16
+    torch.testing.assert_close(out, reference, atol=3e-2, rtol=2e-2)
+
+
+def test_one_deep_strided_output_stays_float32_under_autocast():
+    """oneDNN's bf16 conv3d is wrong for a strided conv with a one-cell-deep z output
+    (``_reduced_precision_safe``): that case keeps the float32 numbers exactly."""
+    conv = sparse_conv.SparseConv3d(16, 16, 3, stride=2, padding=1, bias=False)
+    x = _whole_grid((16, 16, 2), 16)
+    reference = conv(x)
+    with torch.autocast('cpu', dtype=torch.bfloat16):
+        out = conv(x)
+    assert list(out.spatial_shape) == [8, 8, 1]
+    assert torch.equal(out.features, reference.features)

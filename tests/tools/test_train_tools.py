@@ -78,3 +78,12 @@ def test_dist_train_two_gloo_processes(tmp_path):
     assert 'world_size: 2.0000' in log
     # 16 samples over 2 ranks x batch 2: the 4 iterations consume 16 samples in total
     assert checkpoint_iter(str(tmp_path / 'iter_4.pth')) == 4
+
+
+def test_amp_trains_in_bfloat16_on_cpu(tmp_path):
+    """``--amp`` on a machine without CUDA: ``AutocastOptimWrapper`` (bf16), and it trains."""
+    if torch.cuda.is_available():
+        pytest.skip('on CUDA --amp is fp16 AmpOptimWrapper (tests/models/test_autocast.py)')
+    log = run_tool('train.py', CONFIG, '--work-dir', str(tmp_path), '--amp')
+    assert '--amp: AutocastOptimWrapper' in log
+    assert osp.exists(osp.join(tmp_path, 'iter_4.pth'))

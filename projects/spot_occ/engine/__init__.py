@@ -1,10 +1,12 @@
 """Runner hooks and training-run checks of SPOT-Occ."""
+from .autocast_optim_wrapper import AutocastOptimWrapper
 from .checkpoint_hook import AtomicCheckpointHook
 from .divergence import DivergenceError, divergence_message, non_finite_terms
 from .rng_state_hook import RNGStateHook, capture_rng_states, restore_rng_states
 from .skipped_samples_hook import SkippedSamplesHook
 
 __all__ = [
-    'AtomicCheckpointHook', 'DivergenceError', 'divergence_message', 'non_finite_terms',
-    'RNGStateHook', 'capture_rng_states', 'restore_rng_states', 'SkippedSamplesHook'
+    'AutocastOptimWrapper', 'AtomicCheckpointHook', 'DivergenceError', 'divergence_message',
+    'non_finite_terms', 'RNGStateHook', 'capture_rng_states', 'restore_rng_states',
+    'SkippedSamplesHook'
 ]

@@ -37,16 +37,18 @@ def _is_whole_grid(cells: torch.Tensor, num_cells: int) -> bool:
         (cells == torch.arange(num_cells, device=cells.device)).all())
 
 
-def _scatter_dense(x: spconv.SparseConvTensor, cells: torch.Tensor) -> torch.Tensor:
-    """(B, C, X, Y, Z) zero-filled grid of the features, channels-last in memory (a view of a
-    (B, X, Y, Z, C) tensor: what mkldnn's channels-last convolution reads without a copy);
-    differentiable."""
+def _scatter_dense(x: spconv.SparseConvTensor, cells: torch.Tensor,
+                   dtype: torch.dtype) -> torch.Tensor:
+    """(B, C, X, Y, Z) zero-filled grid of the features in ``dtype``, channels-last in memory
+    (a view of a (B, X, Y, Z, C) tensor: what mkldnn's channels-last convolution reads without
+    a copy); differentiable."""
     shape = (x.batch_size, *(int(s) for s in x.spatial_shape), x.features.shape[1])
+    feats = x.features.to(dtype)
     if _is_whole_grid(cells, math.prod(shape[:4])):
-        dense = x.features.view(shape)
+        dense = feats.view(shape)
     else:
-        dense = x.features.new_zeros(math.prod(shape[:4]), shape[4])
-        dense = dense.index_copy(0, cells, x.features).view(shape)
+        dense = feats.new_zeros(math.prod(shape[:4]), shape[4])
+        dense = dense.index_copy(0, cells, feats).view(shape)
     return dense.permute(0, 4, 1, 2, 3)
 
 
@@ -56,8 +58,21 @@ def _gather_voxels(out: torch.Tensor, cells: torch.Tensor) -> torch.Tensor:
     return rows if _is_whole_grid(cells, rows.shape[0]) else rows.index_select(0, cells)
 
 
+def _reduced_precision_safe(spatial_shape, kernel, stride, padding) -> bool:
+    """Whether oneDNN's bfloat16 ``conv3d`` gives the convolution on this grid.
+
+    It does not for a strided convolution whose output is one cell deep in z (measured with
+    torch 2.13's oneDNN on AVX-512 BF16 / AMX: errors of 1e0 to 1e35 and NaN against float32
+    for (16, 16, 2) -> (8, 8, 1), (8, 8, 2) -> (4, 4, 1) and (16, 16, 1) -> (8, 8, 1); a
+    one-cell x or y output, or stride 1, is fine; ``tests/models/test_sparse_conv.py``).
+    """
+    depth = (int(spatial_shape[2]) + 2 * padding[2] - kernel[2]) // stride[2] + 1
+    return stride == (1, 1, 1) or depth > 1
+
+
 def dense_sparse_conv(conv: spconv.conv.SparseConvolution,
-                      x: spconv.SparseConvTensor) -> spconv.SparseConvTensor:
+                      x: spconv.SparseConvTensor,
+                      compute_dtype: torch.dtype = torch.float32) -> spconv.SparseConvTensor:
     """Run a spconv 3D convolution (submanifold or regular, not transposed) densely.
 
     The grid is channels-last (NDHWC) end to end, so that scattering, the convolution and the
@@ -67,18 +82,25 @@ def dense_sparse_conv(conv: spconv.conv.SparseConvolution,
     Args:
         conv (SparseConvolution): its weight (C_out, kx, ky, kz, C_in), bias, stride, padding.
         x (SparseConvTensor): (V, C_in) input.
+        compute_dtype (torch.dtype): dtype of the grid, weight and convolution (float32
+            where bfloat16 would be wrong, :func:`_reduced_precision_safe`); the output
+            features are cast back to the input's dtype. Defaults to float32.
 
     Returns:
         SparseConvTensor: (V', C_out) on the voxels spconv would produce (a submanifold conv
         keeps ``x.indices`` in their order; a regular conv's voxels are in C order).
     """
     # spconv's (C_out, kx, ky, kz, C_in) seen as (C_out, C_in, kx, ky, kz) is channels-last
-    weight = conv.weight.permute(0, 4, 1, 2, 3)
+    weight, bias = conv.weight.permute(0, 4, 1, 2, 3), conv.bias
     kernel = tuple(int(k) for k in conv.kernel_size)
     stride = (1, 1, 1) if conv.subm else tuple(int(s) for s in conv.stride)
     padding = tuple(k // 2 for k in kernel) if conv.subm else tuple(int(p) for p in conv.padding)
+    if compute_dtype != torch.float32 and not _reduced_precision_safe(x.spatial_shape, kernel,
+                                                                      stride, padding):
+        compute_dtype = torch.float32
+    weight, bias = weight.to(compute_dtype), None if bias is None else bias.to(compute_dtype)
     cells = linear_index(x.indices, (x.batch_size, *x.spatial_shape))  # (V,) C order
-    out = F.conv3d(_scatter_dense(x, cells), weight, conv.bias, stride, padding)
+    out = F.conv3d(_scatter_dense(x, cells, compute_dtype), weight, bias, stride, padding)
     if conv.subm:
         indices, out_cells = x.indices, cells
     else:
@@ -88,7 +110,7 @@ def dense_sparse_conv(conv: spconv.conv.SparseConvolution,
         reached = F.max_pool3d(occupancy, kernel, stride, padding)[:, 0] > 0  # (B, X', Y', Z')
         indices = torch.nonzero(reached).to(x.indices.dtype)  # (V', 4) [b, x, y, z], C order
         out_cells = linear_index(indices, out.shape[:1] + out.shape[2:])
-    feats = _gather_voxels(out, out_cells)  # (V', C_out)
+    feats = _gather_voxels(out, out_cells).to(x.features.dtype)  # (V', C_out)
     result = spconv.SparseConvTensor(feats, indices, list(out.shape[2:]), x.batch_size)
     if conv.subm:  # the same voxels: spconv's cached pairs stay valid for later convs
         result.indice_dict = x.indice_dict
@@ -100,12 +122,20 @@ def _float32_features(x: spconv.SparseConvTensor) -> spconv.SparseConvTensor:
     return x if x.features.dtype == torch.float32 else x.replace_feature(x.features.float())
 
 
+def cpu_autocast_bfloat16() -> bool:
+    """Whether CPU autocast is on with bfloat16 (``AutocastOptimWrapper``, ``--amp`` on CPU)."""
+    return torch.is_autocast_enabled('cpu') and torch.get_autocast_dtype('cpu') == torch.bfloat16
+
+
 class _DenseOnCPU:
     """Mixin: the dense path of :func:`dense_sparse_conv` on CPU for dense enough inputs.
 
-    On CPU the convolution always runs in float32 outside autocast: spconv's CPU kernels have
-    no bfloat16 (``KeyError: torch.bfloat16``), and the dense path keeps the same numbers as
-    the sparse one. On CUDA, autocast and spconv's own fp16 path apply unchanged.
+    On CPU the features are float32 and the sparse path runs outside autocast: spconv's CPU
+    kernels have no bfloat16 (``KeyError: torch.bfloat16``). The dense path runs in float32
+    too, with the sparse path's numbers, except under bfloat16 CPU autocast, where its
+    convolution is computed in bfloat16 (oneDNN's AMX / AVX-512 BF16 kernels, about 5x faster
+    than float32 on a CPU that has them) and its output cast back to float32, as autocast does
+    for ``conv3d``. On CUDA, autocast and spconv's own fp16 path apply unchanged.
     """
 
     dense_threshold: Optional[float] = DENSE_THRESHOLD
@@ -113,12 +143,13 @@ class _DenseOnCPU:
     def forward(self, x: spconv.SparseConvTensor) -> spconv.SparseConvTensor:
         if x.features.is_cuda:
             return super().forward(x)
+        compute_dtype = torch.bfloat16 if cpu_autocast_bfloat16() else torch.float32
         with torch.autocast('cpu', enabled=False):
             x = _float32_features(x)
             if (self.dense_threshold is None or self.dilation != [1, 1, 1]
                     or active_share(x) < self.dense_threshold):
                 return super().forward(x)
-            return dense_sparse_conv(self, x)
+            return dense_sparse_conv(self, x, compute_dtype)
 
 
 class SubMConv3d(_DenseOnCPU, spconv.SubMConv3d):
