@@ -222,8 +222,6 @@ def test_class_tables_agree():
     for train_id, raw_id in names.KITTI_LEARNING_MAP_INV.items():
         assert names.KITTI_LEARNING_MAP[raw_id] == train_id
     assert sorted(names.KITTI_LEARNING_MAP_INV) == list(range(len(names.KITTI_OCC_CLASSES)))
-    assert len(names.NUSCENES_CLASS_WEIGHTS) == len(names.NUSCENES_OCC_CLASSES) + 1 == 18
-    assert len(names.KITTI_CLASS_WEIGHTS) == len(names.KITTI_OCC_CLASSES) + 1 == 21
 
 
 def test_v2_info_cameras_of_the_real_nuscenes_sample(tmp_path):

@@ -12,11 +12,6 @@ lss_grid_size = (128, 128, 10)  # dataset
 lss_range = [-51.2, -51.2, -5.0, 51.2, 51.2, 3.0]  # dataset: the GT range
 head_num_classes = 17  # dataset: empty + 16
 head_upsample_factor = 4  # dataset: GT grid / LSS grid
-# dataset: CE class weights (docs/design.md sec 4), empty first, then the no-object weight
-head_class_weight = [
-    1.0, 1.2244, 1.6567, 1.2806, 1.1255, 1.3806, 1.5154, 1.3407, 1.4544, 1.2753, 1.1851, 1.0037,
-    1.2308, 1.0875, 1.0874, 1.0342, 1.0549, 0.1
-]
 
 model = dict(
     type='SPOTOcc',
@@ -88,25 +83,13 @@ model = dict(
             feature_noise_std=0.1,
             guidance='all'),
         dn_loss_layers='all',
+        # MaskSetCriterion's defaults are the paper's: 50176 points per mask, oversampling 3,
+        # importance ratio 0.75, 50176 matching points, Mask2Former's class / BCE / Dice
+        # weights 2 / 5 / 5 (models/losses/mask_set_criterion.py). The class loss is spelled
+        # out for the dataset configs, which set its class_weight (docs/design.md sec 4) and
+        # the point-sampling class_frequencies.
         criterion=dict(
             type='MaskSetCriterion',
-            num_points=50176,
-            oversample_ratio=3.0,
-            importance_sample_ratio=0.75,
-            num_matching_points=50176,
             loss_cls=dict(
-                type='mmdet.CrossEntropyLoss',
-                use_sigmoid=False,
-                loss_weight=2.0,
-                reduction='mean',
-                class_weight=head_class_weight),
-            loss_mask=dict(
-                type='mmdet.CrossEntropyLoss', use_sigmoid=True, loss_weight=5.0, reduction='mean'),
-            loss_dice=dict(
-                type='mmdet.DiceLoss',
-                use_sigmoid=True,
-                activate=True,
-                naive_dice=True,
-                eps=1.0,
-                loss_weight=5.0,
+                type='mmdet.CrossEntropyLoss', use_sigmoid=False, loss_weight=2.0,
                 reduction='mean'))))

@@ -1,8 +1,8 @@
 """Datasets, transforms and file readers of SPOT-Occ."""
-from .class_names import (IGNORE_INDEX, KITTI_CLASS_WEIGHTS, KITTI_LEARNING_MAP,
-                          KITTI_LEARNING_MAP_INV, KITTI_OCC_CLASSES, KITTI_SPLITS, NUSCENES_CAMERAS,
-                          NUSCENES_CLASS_WEIGHTS, NUSCENES_OCC_CLASSES, OCC3D_CLASSES, OCC3D_FREE,
-                          OCC3D_TRAIN_CLASSES, occ3d_to_train_ids, train_ids_to_occ3d)
+from .class_names import (IGNORE_INDEX, KITTI_LEARNING_MAP, KITTI_LEARNING_MAP_INV,
+                          KITTI_OCC_CLASSES, KITTI_SPLITS, NUSCENES_CAMERAS, NUSCENES_OCC_CLASSES,
+                          OCC3D_CLASSES, OCC3D_FREE, OCC3D_TRAIN_CLASSES, occ3d_to_train_ids,
+                          train_ids_to_occ3d)
 from .image_io import load_image
 from .io import (CorruptFileError, load_nuscenes_occupancy, load_points, load_semantickitti_voxels,
                  majority_vote, pack_bits, read_kitti_calib, unpack_bits, write_nuscenes_occupancy,
@@ -22,7 +22,6 @@ __all__ = [
     'load_occ3d_labels', 'write_occ3d_labels', 'occ3d_labels_path', 'read_kitti_calib',
     'load_points', 'pack_bits', 'unpack_bits', 'majority_vote', 'load_image', 'CorruptFileError',
     'IGNORE_INDEX', 'NUSCENES_OCC_CLASSES', 'KITTI_OCC_CLASSES', 'NUSCENES_CAMERAS',
-    'KITTI_LEARNING_MAP', 'KITTI_LEARNING_MAP_INV', 'NUSCENES_CLASS_WEIGHTS', 'KITTI_CLASS_WEIGHTS',
-    'KITTI_SPLITS', 'OCC3D_CLASSES', 'OCC3D_FREE', 'OCC3D_TRAIN_CLASSES', 'occ3d_to_train_ids',
-    'train_ids_to_occ3d'
+    'KITTI_LEARNING_MAP', 'KITTI_LEARNING_MAP_INV', 'KITTI_SPLITS', 'OCC3D_CLASSES', 'OCC3D_FREE',
+    'OCC3D_TRAIN_CLASSES', 'occ3d_to_train_ids', 'train_ids_to_occ3d'
 ]

@@ -85,16 +85,6 @@ KITTI_LEARNING_MAP_INV: Dict[int, int] = {
     19: 81
 }
 
-# Class-frequency CE weights w_c = (1 / ln f_c) / (1 / ln f_0) of the released code; the last
-# entry is the "no object" class of the mask-classification head.
-NUSCENES_CLASS_WEIGHTS: Tuple[float, ...] = (1.0, 1.2244, 1.6567, 1.2806, 1.1255, 1.3806, 1.5154,
-                                             1.3407, 1.4544, 1.2753, 1.1851, 1.0037, 1.2308, 1.0875,
-                                             1.0874, 1.0342, 1.0549, 0.1)
-
-KITTI_CLASS_WEIGHTS: Tuple[float, ...] = (1.0, 1.3523, 1.9096, 1.9181, 1.6751, 1.6457, 1.7959,
-                                          1.7851, 1.8327, 1.2495, 1.463, 1.272, 1.5314, 1.2552,
-                                          1.3526, 1.1871, 1.5416, 1.2862, 1.6059, 1.7621, 0.1)
-
 # SemanticKITTI SSC splits (sequence numbers).
 KITTI_SPLITS: Dict[str, Tuple[str, ...]] = {
     'train': ('00', '01', '02', '03', '04', '05', '06', '07', '09', '10'),
