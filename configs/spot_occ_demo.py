@@ -40,6 +40,15 @@ model = dict(
         criterion=dict(
             class_frequencies=class_frequencies, loss_cls=dict(class_weight=class_weight))))
 
+# 1200 iterations of batch 2, the step x0.1 at 960 (80%): about 20 min under `make demo`'s bf16
+# autocast on this repository's 2-core CPU (README, Demo); the other CPU demos keep 600.
+max_iters = 1200
+param_scheduler = [
+    dict(_base_.param_scheduler[0], end=max_iters, milestones=[int(0.8 * max_iters)])
+]
+train_cfg = dict(max_iters=max_iters, val_interval=max_iters)
+default_hooks = dict(checkpoint=dict(interval=max_iters))
+
 # the base pipelines at the demo's sizes
 train_pipeline = _base_.train_pipeline
 test_pipeline = _base_.test_pipeline

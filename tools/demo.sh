@@ -5,7 +5,7 @@
 # layout, configs/spot_occ_demo.py), work_dirs/demo_kitti/ (SemanticKITTI layout,
 # configs/spot_occ_kitti_demo.py) or work_dirs/demo_occ3d/ (Occ3D-nuScenes layout,
 # configs/spot_occ_occ3d_demo.py). DEMO_DATA_ARGS and DEMO_TRAIN_ARGS override the arguments of
-# tools/make_demo_data.py and tools/train.py.
+# tools/make_demo_data.py and tools/train.py; DEMO_AMP=0/1 turns bf16 autocast off/on.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-.venv/bin/python}
@@ -18,6 +18,14 @@ case "$DATASET" in
 esac
 DATA=data/demo
 START=$(date +%s)
+# bf16 autocast (tools/train.py --amp) where the CPU has native bf16 (AMX / AVX-512 BF16:
+# oneDNN's bf16 convolutions are several times faster than float32 there, emulated and slower
+# elsewhere); DEMO_AMP=1 or DEMO_AMP=0 decides instead.
+if [ -z "${DEMO_AMP:-}" ]; then
+    if grep -qE 'amx_bf16|avx512_bf16' /proc/cpuinfo 2>/dev/null; then DEMO_AMP=1; else DEMO_AMP=0; fi
+fi
+AMP_ARGS=()
+[ "$DEMO_AMP" = 1 ] && AMP_ARGS=(--amp)
 mkdir -p "$WORK"
 
 if [ "$DATASET" = occ3d ]; then
@@ -31,8 +39,8 @@ fi
 echo "== 1/6 synthetic driving world -> $DATA ($LAYOUTS)"
 "$PY" tools/make_demo_data.py --out "$DATA" ${DEMO_DATA_ARGS:-$DATA_ARGS}
 
-echo "== 2/6 training $CONFIG on CPU"
-"$PY" tools/train.py "$CONFIG" --work-dir "$WORK" ${DEMO_TRAIN_ARGS:-}
+echo "== 2/6 training $CONFIG on CPU (bf16 autocast: DEMO_AMP=$DEMO_AMP)"
+"$PY" tools/train.py "$CONFIG" --work-dir "$WORK" "${AMP_ARGS[@]}" ${DEMO_TRAIN_ARGS:-}
 CKPT=$(cat "$WORK/last_checkpoint")
 
 echo "== 3/6 tools/test.py on the held-out scenes ($CKPT)"

@@ -1,6 +1,7 @@
-"""Mixed precision on this machine: the code path of ``tools/train.py --amp`` (CUDA fp16) run
-under CPU bfloat16 autocast, where spconv has no kernels, so the sparse convolutions run in
-float32 outside autocast (``models/utils/sparse_conv.py``).
+"""Mixed precision on this machine: the code path of ``tools/train.py --amp`` (CUDA fp16;
+``AutocastOptimWrapper``, bf16, on CPU) run under CPU bfloat16 autocast, where spconv has no
+kernels, so its sparse path runs in float32 outside autocast and the dense CPU path convolves
+in bfloat16 (``models/utils/sparse_conv.py``).
 
 Tolerances: prototype attention runs in float32 inside autocast, so on the same (bf16-valued)
 inputs it equals float32 to float32 rounding (1e-6); a whole training step is only required
