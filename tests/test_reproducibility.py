@@ -87,6 +87,17 @@ def test_same_seed_gives_bit_identical_losses(tiny_demo_root, uninterrupted, tmp
 
 
 @pytest.mark.slow
+def test_same_seed_gives_bit_identical_losses_under_amp(tiny_demo_root, tmp_path):
+    """``make demo``'s ``--amp`` (bf16 autocast on CPU): two runs, the same losses exactly."""
+    runs = []
+    for name in ('a', 'b'):
+        run(train_command(tiny_demo_root, str(tmp_path / name), '--amp'))
+        runs.append(logged_losses(str(tmp_path / name)))
+    assert sorted(runs[0]) == list(range(1, ITERS + 1))
+    assert runs[0] == runs[1]
+
+
+@pytest.mark.slow
 def test_run_killed_after_a_checkpoint_resumes_the_same_run(tiny_demo_root, uninterrupted,
                                                             tmp_path):
     work_dir = str(tmp_path)

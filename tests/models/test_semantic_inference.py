@@ -80,7 +80,7 @@ def test_decided_cells_equal_the_exact_path(monkeypatch):
     probs = cls_logits.softmax(-1)[:, :-1]
     padded = torch.full([s + 2 for s in shape] + [6], float('-inf'))
     padded[tuple((coords + 1).t())] = mask_logits.t()
-    decided = cell_labels(probs, padded)
+    decided = cell_labels(probs, *cell_bounds(padded))
     assert (decided >= 0).float().mean() > 0.5 and (decided < 0).any()  # both paths run
 
     monkeypatch.setattr(semantic_inference, 'CELL_MARGIN', float('inf'))  # nothing decided
@@ -100,7 +100,7 @@ def test_cell_bounds_are_the_least_and_greatest_active_corner():
     padded[1:-1, 1:-1, 1:-1][active] = logits[active]
     before = padded.clone()
     lo, hi = cell_bounds(padded)
-    assert torch.equal(padded, before)  # negated in place and restored
+    assert torch.equal(padded, torch.where(before.isinf(), before, -before))  # as documented
     ref_lo, ref_hi = [], []
     for cx, cy, cz in itertools.product(*[range(s + 1) for s in shape]):
         corners = [(x, y, z) for x in {max(cx - 1, 0), min(cx, shape[0] - 1)}
@@ -116,7 +116,7 @@ def test_cell_bounds_are_the_least_and_greatest_active_corner():
 
 def test_cell_without_active_corner_is_empty_and_no_voxels_give_zeros():
     probs = torch.full((2, 3), 1 / 3)
-    assert cell_labels(probs, torch.full((2, 2, 2, 2), float('-inf'))).eq(0).all()
+    assert cell_labels(probs, *cell_bounds(torch.full((2, 2, 2, 2), float('-inf')))).eq(0).all()
     labels = semantic_from_sparse_masks(
         torch.zeros(2, 4), torch.zeros(2, 0), torch.zeros(0, 3, dtype=torch.long), (2, 3, 2), 2)
     assert labels.shape == (4, 6, 4) and not labels.any()

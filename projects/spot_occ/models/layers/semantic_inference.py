@@ -21,10 +21,11 @@ candidate class a (the argmax at the interval midpoints) and any other class b,
 take label a (two (R, Q) @ (Q, K) products per candidate class). Only undecided cells are
 upsampled: their 8 corner rows are gathered from the padded channels-last grid of the bounds
 (:func:`cell_bounds`) and lerped to an (f, f, f, Q) block, then the sigmoid and the class
-product, ``chunk_size`` voxels at a time. The host synchronises twice per call (the class
-counts, the undecided cells), never per chunk. Peak memory ~ 4 X Y Z Q floats (the padded
-grid, two scratch buffers, one bound; the other bound reuses a scratch buffer) + N (4 + 1 + 1)
-bytes + 3 chunk_size Q floats.
+product, ``chunk_size`` voxels at a time; a cell away from the grid's faces has every slot and
+the same weights, so its block is one (f^3, 8) @ (8, C Q) product instead. The host
+synchronises four times per call (the class counts, the undecided cells, interior or not),
+never per chunk. Peak memory ~ 4 X Y Z Q floats (the padded grid, two scratch buffers, one
+bound; the other bound reuses a scratch buffer) + N (4 + 1 + 1) bytes + 3 chunk_size Q floats.
 """
 import math
 from typing import List, Sequence, Tuple
@@ -86,14 +87,17 @@ def cell_bounds(padded: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
     ``padded`` is the mask grid padded by one voxel on every side, -inf at inactive and padding
     voxels, so that a maximum over a cell's 2 x 2 x 2 corners is over its active ones, and a
     border cell, whose corners are one voxel repeated, reduces over that voxel alone. The
-    minimum is minus the maximum of the grid with its active logits negated (in place, then
-    restored; -inf stays). Three pairwise passes per bound, z first (the shortest axis), into
-    two scratch buffers shared by both bounds, the second bound's last pass into the first
-    buffer: a fresh output per pass is a page-faulted allocation (~80 MB each at nuScenes
-    size) that costs several times the pass itself on this CPU.
+    minimum is minus the maximum of the grid with its active logits negated in place (-inf
+    stays), and ``padded`` is left so: the undecided blocks are read from it and negated back
+    (a few percent of it, where restoring it would be two more passes). Three pairwise passes
+    per bound, z first (the shortest axis), into two scratch buffers shared by both bounds, the
+    second bound's last pass into the first buffer: a fresh output per pass is a page-faulted
+    allocation (~80 MB each at nuScenes size) that costs several times the pass itself on this
+    CPU.
 
     Args:
-        padded (torch.Tensor): (X + 2, Y + 2, Z + 2, Q).
+        padded (torch.Tensor): (X + 2, Y + 2, Z + 2, Q); on return its active logits are
+            negated.
     """
     num_queries = padded.shape[-1]
     sizes = [list(padded.shape)]
@@ -114,13 +118,14 @@ def cell_bounds(padded: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
 
     highest = cell_max(padded, padded.new_empty(sizes[3]))
     # the minimum's last pass reads after_y, so after_z's storage can hold its result
-    lowest = cell_max(negate_active(padded), after_z.view(-1)[:math.prod(sizes[3])].view(sizes[3]))
-    negate_active(padded)
+    reused = after_z.view(-1)[:math.prod(sizes[3])].view(sizes[3])
+    lowest = cell_max(negate_active(padded), reused)
     return lowest.neg_(), highest
 
 
 def cell_labels(probs: torch.Tensor,
-                padded: torch.Tensor,
+                lo: torch.Tensor,
+                hi: torch.Tensor,
                 margin: float = CELL_MARGIN) -> torch.Tensor:
     """(R,) long: the label of all voxels of a cell, -1 where the bound does not decide.
 
@@ -128,12 +133,11 @@ def cell_labels(probs: torch.Tensor,
 
     Args:
         probs (torch.Tensor): (Q, K) class probabilities.
-        padded (torch.Tensor): (X + 2, Y + 2, Z + 2, Q) mask logits padded by one voxel on
-            every side, -inf at inactive and padding voxels (:func:`cell_bounds`).
+        lo, hi (torch.Tensor): (R, Q) least and greatest active corner logits
+            (:func:`cell_bounds`), turned into their sigmoids in place.
         margin (float): least lower bound of ``score_a - score_b``.
     """
     num_classes = probs.shape[1]
-    lo, hi = cell_bounds(padded)  # (R, Q)
     empty = hi[:, 0] == float('-inf')
     hi, lo = hi.sigmoid_(), lo.sigmoid_()
     # max(0).indices: the first maximum, as argmax, and ~4x faster along dim 0 on CPU
@@ -158,19 +162,29 @@ def cell_labels(probs: torch.Tensor,
     return labels
 
 
-def _block_logits(padded: torch.Tensor, cells: torch.Tensor, axes: List[_AxisCells],
-                  cell_shape: Sequence[int]) -> torch.Tensor:
-    """(C, f, f, f, Q) upsampled logits of the slots of cells (flat indices into R), inactive
-    corners counted as 0 (the activity normalises them away)."""
+def _corner_rows(negated: torch.Tensor, cells: torch.Tensor, axes: List[_AxisCells],
+                 cell_shape: Sequence[int], dim: int) -> torch.Tensor:
+    """The 8 corner logit rows of cells (flat indices into R), stacked along ``dim`` (0: (8, C,
+    Q), 1: (C, 8, Q)), corners in (x, y, z) order. Read from the padded grid as
+    :func:`cell_bounds` leaves it (active logits negated, -inf elsewhere); inactive corners
+    count as 0 (the activity normalises them away)."""
     index = from_linear(cells, cell_shape)
-    rows = padded.view(-1, padded.shape[-1])
+    rows = negated.view(-1, negated.shape[-1])
     corners = [[axis.low[i] + 1, axis.high[i] + 1] for axis, i in zip(axes, index)]
-    block = torch.stack([
+    stacked = torch.stack([
         rows.index_select(
-            0, linear_index((corners[0][cx], corners[1][cy], corners[2][cz]), padded.shape[:3]))
+            0, linear_index((corners[0][cx], corners[1][cy], corners[2][cz]), negated.shape[:3]))
         for cx in (0, 1) for cy in (0, 1) for cz in (0, 1)
-    ], 1).view(-1, 2, 2, 2, rows.shape[1])  # (C, x, y, z, Q)
-    block.masked_fill_(block == float('-inf'), 0.0)
+    ], dim)
+    return stacked.masked_fill_(stacked == float('-inf'), 0.0).neg_()
+
+
+def _block_logits(negated: torch.Tensor, cells: torch.Tensor, axes: List[_AxisCells],
+                  cell_shape: Sequence[int]) -> torch.Tensor:
+    """(C, f, f, f, Q) upsampled logits of the slots of any cells: three lerps with each cell's
+    own weights (border cells have clamped corners and fewer slots)."""
+    index = from_linear(cells, cell_shape)
+    block = _corner_rows(negated, cells, axes, cell_shape, 1).view(-1, 2, 2, 2, negated.shape[-1])
     for dim, (axis, i) in enumerate(zip(axes, index)):
         upper = axis.upper[i]  # (C, f)
         view = [-1] + [1] * 4
@@ -178,6 +192,24 @@ def _block_logits(padded: torch.Tensor, cells: torch.Tensor, axes: List[_AxisCel
         lower_half, upper_half = block.narrow(dim + 1, 0, 1), block.narrow(dim + 1, 1, 1)
         block = torch.lerp(lower_half, upper_half, upper.view(view))
     return block
+
+
+def _interior_weights(axes: List[_AxisCells]) -> torch.Tensor:
+    """(f^3, 8) trilinear weights of an interior cell's slots (x, y, z order) on its corners:
+    every cell away from the grid's faces has all f slots per axis and the same weights."""
+    per_axis = [torch.stack((1 - axis.upper[1], axis.upper[1]), -1) for axis in axes]  # (f, 2)
+    wx, wy, wz = per_axis
+    factor = wx.shape[0]
+    return (wx[:, None, None, :, None, None] * wy[None, :, None, None, :, None] *
+            wz[None, None, :, None, None, :]).reshape(factor**3, 8)
+
+
+def _interior_logits(negated: torch.Tensor, cells: torch.Tensor, axes: List[_AxisCells],
+                     cell_shape: Sequence[int], weights: torch.Tensor) -> torch.Tensor:
+    """(f^3 C, Q) upsampled logits of interior cells, slot-major: one (f^3, 8) @ (8, C Q)
+    product, a third of the lerps' memory traffic."""
+    corners = _corner_rows(negated, cells, axes, cell_shape, 0)  # (8, C, Q)
+    return (weights @ corners.view(8, -1)).view(-1, negated.shape[-1])
 
 
 def _activity(grid: torch.Tensor, voxels: torch.Tensor, axes: List[_AxisCells]) -> torch.Tensor:
@@ -195,12 +227,12 @@ def _activity(grid: torch.Tensor, voxels: torch.Tensor, axes: List[_AxisCells]) 
     return grid
 
 
-def _voxel_labels(decided: torch.Tensor, axes: List[_AxisCells]) -> torch.Tensor:
-    """(fX, fY, fZ) int16: the label of every output voxel's cell (-1 undecided)."""
-    voxel_labels = decided.to(torch.int16)
-    for dim, axis in reversed(list(enumerate(axes))):
-        voxel_labels = voxel_labels.index_select(dim, axis.cell)
-    return voxel_labels
+def _voxel_labels(decided: torch.Tensor, axes: List[_AxisCells], out: torch.Tensor) -> None:
+    """Write into the (fX, fY, fZ) uint8 ``out`` the label of every output voxel's cell (0 for
+    undecided cells, which the exact path overwrites)."""
+    voxel_labels = decided.clamp(min=0).to(torch.uint8)  # z, then y, then x into ``out``
+    voxel_labels = voxel_labels.index_select(2, axes[2].cell).index_select(1, axes[1].cell)
+    torch.index_select(voxel_labels, 0, axes[0].cell, out=out)
 
 
 def _block_targets(cells: torch.Tensor, axes: List[_AxisCells], cell_shape: Sequence[int],
@@ -263,17 +295,26 @@ def semantic_from_sparse_masks(cls_logits: torch.Tensor,
     activity = _activity(mask_logits.new_zeros(shape), voxels, axes)  # (fX, fY, fZ)
     keep = activity >= min_activity
 
-    decided = cell_labels(probs, padded).view(cell_shape)
-    labels.copy_(torch.where(keep, _voxel_labels(decided, axes).clamp(min=0), 0))
+    decided = cell_labels(probs, *cell_bounds(padded)).view(cell_shape)  # negates padded
+    _voxel_labels(decided, axes, out=labels)
+    labels.mul_(keep)
 
     undecided = (decided.view(-1) < 0).nonzero().squeeze(1)
+    index = from_linear(undecided, cell_shape)
+    interior = torch.stack([(i >= 1) & (i < size) for i, size in zip(index, shape)]).all(0)
+    weights = _interior_weights(axes) if min(shape) > 1 else None
     flat_activity = activity.view(-1)
     flat_keep = torch.cat((keep.view(-1), keep.new_zeros(1)))
-    for cells in undecided.split(max(1, chunk_size // factor**3)):
-        target = _block_targets(cells, axes, cell_shape, out_shape, flat_labels.numel() - 1)
-        masks = _block_logits(padded, cells, axes, cell_shape).view(-1, num_queries)
-        masks.div_(flat_activity[target.clamp(max=flat_activity.numel() -
-                                              1)].clamp(min=min_activity)[:, None])
-        best = _class_scores(probs, masks.sigmoid_()).max(0).indices.to(torch.uint8)
-        flat_labels[target] = torch.where(flat_keep[target], best, 0)
+    for cells, inside in ((undecided[interior], True), (undecided[~interior], False)):
+        for chunk in cells.split(max(1, chunk_size // factor**3)):
+            target = _block_targets(chunk, axes, cell_shape, out_shape, flat_labels.numel() - 1)
+            if inside:  # slot-major, as the product gives them
+                masks = _interior_logits(padded, chunk, axes, cell_shape, weights)
+                target = target.view(chunk.numel(), -1).t().reshape(-1)
+            else:
+                masks = _block_logits(padded, chunk, axes, cell_shape).view(-1, num_queries)
+            masks.div_(flat_activity[target.clamp(max=flat_activity.numel() -
+                                                  1)].clamp(min=min_activity)[:, None])
+            best = _class_scores(probs, masks.sigmoid_()).max(0).indices.to(torch.uint8)
+            flat_labels[target] = torch.where(flat_keep[target], best, 0)
     return labels
