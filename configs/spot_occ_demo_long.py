@@ -1,6 +1,6 @@
-# The nuScenes-layout demo trained longer: 1500 iterations of batch 2, the step x0.1 at 1200, a
-# checkpoint every 300 (about 40 min on 2 CPU cores in float32, 27 min with --amp's bf16). Where the thin building walls
-# (manmade) appear: README, Demo, "What limits the demo".
+# The nuScenes-layout demo trained longer: 1500 iterations of batch 2, the step x0.1 at 1200,
+# a checkpoint every 300 (about 40 min on 2 CPU cores in float32, 27 min with --amp's bf16).
+# Where the thin building walls (manmade) appear: README, Demo, "What limits the demo".
 #   python tools/train.py configs/spot_occ_demo_long.py --work-dir work_dirs/demo_long
 _base_ = ['./spot_occ_demo.py']
 
