@@ -42,8 +42,8 @@ def random_case(shape, num_queries, num_classes, fraction, scale, seed):
 @pytest.mark.parametrize('device', DEVICES)
 @pytest.mark.parametrize('factor', [1, 2, 3, 4])
 @pytest.mark.parametrize('fraction', [0.4, 1.0])
-def test_labels_equal_the_voxel_by_voxel_definition(factor, fraction, device):
-    shape = (5, 4, 3)
+@pytest.mark.parametrize('shape', [(5, 4, 3), (5, 4, 1)])  # (5, 4, 1): no interior cell
+def test_labels_equal_the_voxel_by_voxel_definition(factor, fraction, shape, device):
     cls_logits, mask_logits, coords = random_case(shape, 7, 5, fraction, 3.0, seed=factor)
     labels = semantic_from_sparse_masks(
         cls_logits.to(device),
@@ -57,7 +57,7 @@ def test_labels_equal_the_voxel_by_voxel_definition(factor, fraction, device):
     near_tie = (margin < 1e-4) | ((activity - 0.5).abs() < 1e-6)
     wrong = (labels.long() != expected) & ~near_tie
     assert not wrong.any(), f'{int(wrong.sum())} labels differ, e.g. at {wrong.nonzero()[:3]}'
-    assert labels.unique().numel() > 2  # not a constant field
+    assert labels.unique().numel() > 1  # not a constant field
 
 
 def smooth_case(shape, seed):

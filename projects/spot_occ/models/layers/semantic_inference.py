@@ -309,11 +309,13 @@ def semantic_from_sparse_masks(cls_logits: torch.Tensor,
     flat_activity = activity.view(-1)
     flat_keep = torch.cat((keep.view(-1), keep.new_zeros(1)))
     for cells, inside in ((undecided[interior], True), (undecided[~interior], False)):
+        if cells.numel() == 0:  # split() would still give one empty chunk
+            continue
         for chunk in cells.split(max(1, chunk_size // factor**3)):
             target = _block_targets(chunk, axes, cell_shape, out_shape, flat_labels.numel() - 1)
             if inside:  # slot-major, as the product gives them
                 masks = _interior_logits(padded, chunk, axes, cell_shape, weights)
-                target = target.view(chunk.numel(), -1).t().reshape(-1)
+                target = target.view(-1, factor**3).t().reshape(-1)
             else:
                 masks = _block_logits(padded, chunk, axes, cell_shape).view(-1, num_queries)
             masks.div_(flat_activity[target.clamp(max=flat_activity.numel() -
