@@ -249,6 +249,19 @@ def _block_targets(cells: torch.Tensor, axes: List[_AxisCells], cell_shape: Sequ
     return torch.where(outside, spare, target).view(-1)
 
 
+def _padded_grid(mask_logits: torch.Tensor, coords: torch.Tensor,
+                 shape: Sequence[int]) -> torch.Tensor:
+    """(X + 2, Y + 2, Z + 2, Q) mask logits padded by one voxel on every side, -inf at inactive
+    and padding voxels (:func:`cell_bounds`)."""
+    padded_shape = tuple(s + 2 for s in shape)
+    padded = mask_logits.new_full((math.prod(padded_shape), mask_logits.shape[0]), float('-inf'))
+    # rows from a contiguous transpose: index_copy_ reading the (V, Q) view of (Q, V) directly
+    # is about 1.7x slower
+    padded.index_copy_(0, linear_index(coords.long() + 1, padded_shape),
+                       mask_logits.t().contiguous())
+    return padded.view(*padded_shape, mask_logits.shape[0])
+
+
 @torch.no_grad()
 def semantic_from_sparse_masks(cls_logits: torch.Tensor,
                                mask_logits: torch.Tensor,
@@ -285,14 +298,7 @@ def semantic_from_sparse_masks(cls_logits: torch.Tensor,
         return labels
     probs = cls_logits.softmax(-1)[:, :-1].to(mask_logits.dtype)  # (Q, K)
     voxels = linear_index(coords, shape)
-    padded_shape = tuple(s + 2 for s in shape)
-    padded = mask_logits.new_full(
-        (padded_shape[0] * padded_shape[1] * padded_shape[2], num_queries), float('-inf'))
-    # rows from a contiguous transpose: index_copy_ reading the (V, Q) view of (Q, V) directly
-    # is about 1.7x slower
-    padded.index_copy_(0, linear_index(coords.long() + 1, padded_shape),
-                       mask_logits.t().contiguous())
-    padded = padded.view(*padded_shape, num_queries)  # -inf at inactive and padding voxels
+    padded = _padded_grid(mask_logits, coords, shape)
     axes = [_AxisCells(size, factor, device) for size in shape]
 
     activity = _activity(mask_logits.new_zeros(shape), voxels, axes)  # (fX, fY, fZ)
