@@ -162,13 +162,12 @@ def cell_labels(probs: torch.Tensor,
     return labels
 
 
-def _corner_rows(negated: torch.Tensor, cells: torch.Tensor, axes: List[_AxisCells],
-                 cell_shape: Sequence[int], dim: int) -> torch.Tensor:
-    """The 8 corner logit rows of cells (flat indices into R), stacked along ``dim`` (0: (8, C,
-    Q), 1: (C, 8, Q)), corners in (x, y, z) order. Read from the padded grid as
-    :func:`cell_bounds` leaves it (active logits negated, -inf elsewhere); inactive corners
-    count as 0 (the activity normalises them away)."""
-    index = from_linear(cells, cell_shape)
+def _corner_rows(negated: torch.Tensor, index: Sequence[torch.Tensor], axes: List[_AxisCells],
+                 dim: int) -> torch.Tensor:
+    """The 8 corner logit rows of cells (``index``: their (C,) x, y, z cell indices), stacked
+    along ``dim`` (0: (8, C, Q), 1: (C, 8, Q)), corners in (x, y, z) order. Read from the
+    padded grid as :func:`cell_bounds` leaves it (active logits negated, -inf elsewhere);
+    inactive corners count as 0 (the activity normalises them away)."""
     rows = negated.view(-1, negated.shape[-1])
     corners = [[axis.low[i] + 1, axis.high[i] + 1] for axis, i in zip(axes, index)]
     stacked = torch.stack([
@@ -184,7 +183,7 @@ def _block_logits(negated: torch.Tensor, cells: torch.Tensor, axes: List[_AxisCe
     """(C, f, f, f, Q) upsampled logits of the slots of any cells: three lerps with each cell's
     own weights (border cells have clamped corners and fewer slots)."""
     index = from_linear(cells, cell_shape)
-    block = _corner_rows(negated, cells, axes, cell_shape, 1).view(-1, 2, 2, 2, negated.shape[-1])
+    block = _corner_rows(negated, index, axes, 1).view(-1, 2, 2, 2, negated.shape[-1])
     for dim, (axis, i) in enumerate(zip(axes, index)):
         upper = axis.upper[i]  # (C, f)
         view = [-1] + [1] * 4
@@ -208,7 +207,7 @@ def _interior_logits(negated: torch.Tensor, cells: torch.Tensor, axes: List[_Axi
                      cell_shape: Sequence[int], weights: torch.Tensor) -> torch.Tensor:
     """(f^3 C, Q) upsampled logits of interior cells, slot-major: one (f^3, 8) @ (8, C Q)
     product, a third of the lerps' memory traffic."""
-    corners = _corner_rows(negated, cells, axes, cell_shape, 0)  # (8, C, Q)
+    corners = _corner_rows(negated, from_linear(cells, cell_shape), axes, 0)  # (8, C, Q)
     return (weights @ corners.view(8, -1)).view(-1, negated.shape[-1])
 
 
