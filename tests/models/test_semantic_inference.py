@@ -6,11 +6,11 @@ import torch
 
 from projects.spot_occ.models.layers import semantic_inference
 from projects.spot_occ.models.layers.position_encoding import grid_coords
-from projects.spot_occ.models.layers.semantic_inference import (_AxisCells, cell_bounds,
-                                                                cell_labels,
+from projects.spot_occ.models.layers.semantic_inference import (_AxisCells, _upsample_axis,
+                                                                cell_bounds, cell_labels,
                                                                 semantic_from_sparse_masks)
 from projects.spot_occ.models.layers.sparse_trilinear import (dense_index_grid, interpolate_sparse,
-                                                              linear_taps, trilinear_corners)
+                                                              trilinear_corners)
 from projects.spot_occ.models.losses.point_sampling import gt_voxels_to_grid_points
 from tests.conftest import DEVICES
 
@@ -123,14 +123,17 @@ def test_cell_without_active_corner_is_empty_and_no_voxels_give_zeros():
 
 
 @pytest.mark.parametrize('size, factor', [(1, 4), (5, 1), (5, 2), (6, 3), (7, 4)])
-def test_axis_cells_sample_like_pytorch(size, factor):
+@pytest.mark.parametrize('dim', [0, 1, 2])
+def test_axis_upsampling_samples_like_pytorch(size, factor, dim):
     axis = _AxisCells(size, factor, 'cpu')
-    low, high, upper = axis.voxel_taps()
-    src = (torch.arange(size * factor).float() + 0.5) / factor - 0.5
-    ref_low, ref_high, ref_upper = linear_taps(src, size)
-    values = torch.randn(size, dtype=torch.float64)
-    torch.testing.assert_close(
-        torch.lerp(values[low], values[high], upper.double()),
-        torch.lerp(values[ref_low], values[ref_high], ref_upper.double()))
+    shape = [3, 2, 4]
+    shape[dim] = size
+    grid = torch.randn(shape, dtype=torch.float64)
+    out = _upsample_axis(grid, dim, axis.upper[1])
+    lines = grid.movedim(dim, -1).reshape(1, -1, size)
+    expected = torch.nn.functional.interpolate(
+        lines, scale_factor=factor, mode='linear', align_corners=False)
+    torch.testing.assert_close(  # float32 weights (PyTorch's, and ours): 1/3 is not dyadic
+        out.movedim(dim, -1).reshape(1, -1, size * factor), expected, rtol=0, atol=1e-6)
     slots = axis.output[axis.output >= 0]
     assert torch.equal(slots.sort().values, torch.arange(size * factor))  # a partition

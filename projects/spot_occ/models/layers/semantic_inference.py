@@ -22,9 +22,10 @@ take label a (two (R, Q) @ (Q, K) products per candidate class). Only undecided 
 upsampled: their 8 corner rows are gathered from the padded channels-last grid of the bounds
 (:func:`cell_bounds`) and lerped to an (f, f, f, Q) block, then the sigmoid and the class
 product, ``chunk_size`` voxels at a time; a cell away from the grid's faces has every slot and
-the same weights, so its block is one (f^3, 8) @ (8, C Q) product instead. The host
-synchronises four times per call (the class counts, the undecided cells, interior or not),
-never per chunk. Peak memory ~ 4 X Y Z Q floats (the padded grid, two scratch buffers, one
+the same weights, so its block is one (f^3, 8) @ (8, C Q) product instead. The activity is
+upsampled by broadcast lerps between consecutive planes (:func:`_upsample_axis`), with no
+gather at full resolution. The host synchronises four times per call (the class counts, the
+undecided cells, interior or not), never per chunk. Peak memory ~ 4 X Y Z Q floats (the padded grid, two scratch buffers, one
 bound; the other bound reuses a scratch buffer) + N (4 + 1 + 1) bytes + 3 chunk_size Q floats.
 """
 import math
@@ -65,12 +66,6 @@ class _AxisCells:
         cells = torch.arange(-1, size, device=device)
         self.low = cells.clamp(min=0)
         self.high = (cells + 1).clamp(max=size - 1)
-
-    def voxel_taps(self) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Lower/upper input and upper weight of every output index."""
-        cell = self.cell
-        slot = torch.arange(cell.numel(), device=cell.device) - self.output[cell, 0]
-        return self.low[cell], self.high[cell], self.upper[cell, slot]
 
 
 def _class_scores(matrix: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
@@ -211,18 +206,36 @@ def _interior_logits(negated: torch.Tensor, cells: torch.Tensor, axes: List[_Axi
     return (weights @ corners.view(8, -1)).view(-1, negated.shape[-1])
 
 
+def _upsample_axis(grid: torch.Tensor, dim: int, upper: torch.Tensor) -> torch.Tensor:
+    """``grid`` upsampled f times along ``dim`` (PyTorch's ``align_corners=False``, edge
+    clamped), given the (f,) ``upper`` weights of an interior cell's slots: the interior cells
+    own consecutive output indices from ``f // 2`` on, f per cell, so they are one broadcast
+    lerp between consecutive planes with no gather; the ``f // 2`` indices before them and the
+    ``f - f // 2`` after them copy the edge planes."""
+    size, factor = grid.shape[dim], upper.shape[0]
+    out = grid.new_empty(grid.shape[:dim] + (size * factor, ) + grid.shape[dim + 1:])
+    start, stop = factor // 2, factor // 2 + (size - 1) * factor
+    out.narrow(dim, 0, start).copy_(grid.narrow(dim, 0, 1))
+    out.narrow(dim, stop, size * factor - stop).copy_(grid.narrow(dim, size - 1, 1))
+    if size > 1:
+        cells = grid.shape[:dim] + (size - 1, factor) + grid.shape[dim + 1:]
+        weight = [1] * len(cells)
+        weight[dim + 1] = factor
+        torch.lerp(
+            grid.narrow(dim, 0, size - 1).unsqueeze(dim + 1),
+            grid.narrow(dim, 1, size - 1).unsqueeze(dim + 1),
+            upper.to(grid.dtype).view(weight),
+            out=out.narrow(dim, start, stop - start).view(cells))
+    return out
+
+
 def _activity(grid: torch.Tensor, voxels: torch.Tensor, axes: List[_AxisCells]) -> torch.Tensor:
     """(fX, fY, fZ) activity of every output voxel: the upsampled 0/1 indicator of the active
     ``voxels`` (flat ids into the zero (X, Y, Z) ``grid``), separably (z first: the innermost
-    gathers while small; exact for f = 2, 4, whose weights are dyadic)."""
+    passes while small; exact for f = 2, 4, whose weights are dyadic)."""
     grid.view(-1)[voxels] = 1.0
-    for dim, axis in reversed(list(enumerate(axes))):
-        low, high, upper = axis.voxel_taps()
-        view = [1, 1, 1]
-        view[dim] = -1
-        grid = torch.lerp(
-            grid.index_select(dim, low), grid.index_select(dim, high),
-            upper.to(grid.dtype).view(view))
+    for dim in (2, 1, 0):
+        grid = _upsample_axis(grid, dim, axes[dim].upper[1])
     return grid
 
 
