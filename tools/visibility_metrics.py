@@ -1,0 +1,149 @@
+"""Scores on the synthetic demo's held-out scenes, split into what a camera sees and what it
+cannot: whether a class is hard for the model or hidden from every camera.
+
+    python tools/visibility_metrics.py CONFIG CHECKPOINT [--layout nuscenes|kitti] \
+        [--data-args "ARGS OF tools/make_demo_data.py"] [--no-cameras] [--out f.json] \
+        [--cfg-options key=value ...]
+
+The synthetic world knows which voxels the cameras see: ``SyntheticScene.seen_camera``, every
+voxel a pixel's ray enters up to and including the first solid one. The tool regenerates the
+held-out scenes from the data generator's arguments (``--data-args``, by default those of
+``make demo``; scenes ``num_train .. num_train + num_val - 1``), checks that each one's labels
+are the GT the config's test dataset loads (an error names the sample otherwise), runs the
+checkpoint on the test set (``--no-cameras``: every image flat grey, as ``tools/test.py``), and
+scores the model and the per-voxel majority predictor of the training split with the config's
+``OccupancyMetric`` three times: on every voxel (what ``tools/test.py`` prints), on the voxels a
+camera sees, and on the hidden ones (the other voxels' GT set to ignored). It prints the
+headline scores of each and, per class, the share of its GT voxels that a camera sees.
+
+``--out`` writes ``{"visible_share": {class: share of its GT voxels seen, null if none},
+"model" and "majority": {"all" | "camera_visible" | "camera_hidden": the keys of
+tools/test.py's metrics.json}}`` (atomically).
+"""
+import argparse
+import shlex
+from typing import Dict, List
+
+import numpy as np
+import torch
+from _launch import flatten_test_images, load_config  # (also puts the repo root on sys.path)
+from make_demo_data import generate, train_labels
+from make_demo_data import parse_args as data_parse_args
+from mmengine.config import DictAction
+from trivial_baselines import build_metric, metric_scores, occupancy_metric_cfg
+
+from projects.spot_occ.datasets.class_names import IGNORE_INDEX
+from projects.spot_occ.datasets.class_statistics import gt_dataset, gt_grids, majority_grid
+
+# tools/demo.sh's generator arguments for the nuScenes and SemanticKITTI layouts
+DEMO_DATA_ARGS = '--num-train 40 --num-val 4 --nuscenes-range-scale 0.5 --building-shell 1.0'
+REGIONS = ('all', 'camera_visible', 'camera_hidden')
+HEADLINE = ('SC_IoU', 'SSC_mIoU')
+
+
+def held_out_views(layout: str, data_args: str) -> List[dict]:
+    """The held-out scenes' labels and camera visibility, (X, Y, Z) each, in index order."""
+    args = data_parse_args(shlex.split(data_args))
+    views = []
+    for index in range(args.num_train, args.num_train + args.num_val):
+        scene = generate(layout, args, index)
+        views.append(dict(labels=train_labels(layout, scene), seen=scene.seen_camera))
+    return views
+
+
+def match_view(gt: np.ndarray, views: List[dict], sample: str) -> np.ndarray:
+    """The camera visibility of the regenerated scene whose labels are ``gt`` on its valid
+    voxels (the loader marks some ignored, SemanticKITTI's invalid ones)."""
+    valid = gt != IGNORE_INDEX
+    for view in views:
+        if view['labels'].shape == gt.shape and np.array_equal(view['labels'][valid], gt[valid]):
+            return view['seen']
+    raise ValueError(f'tools/visibility_metrics.py: the GT of test sample {sample} is none of '
+                     f'the {len(views)} regenerated held-out scenes: --data-args and --layout must '
+                     'be those the data was generated with')
+
+
+def masked_gt(gt: np.ndarray, keep: np.ndarray) -> np.ndarray:
+    return np.where(keep, gt, IGNORE_INDEX).astype(np.uint8)
+
+
+def predictions(cfg, checkpoint: str):
+    """Yield (pred_occ, gt_occ, sample id) of every test sample, uint8 (X, Y, Z) numpy."""
+    from mmdet3d.registry import MODELS
+    from mmengine.runner import Runner, load_checkpoint
+    model = MODELS.build(cfg.model)
+    load_checkpoint(model, checkpoint, map_location='cpu')
+    model.eval()
+    loader = Runner.build_dataloader(cfg.test_dataloader)
+    with torch.no_grad():
+        for batch in loader:
+            for sample in model.test_step(batch):
+                yield (np.asarray(sample.pred_occ.cpu(), np.uint8),
+                       np.asarray(sample.gt_occ.cpu(), np.uint8), sample.metainfo.get('sample_idx'))
+
+
+def visible_share(seen_counts: np.ndarray, counts: np.ndarray, names) -> Dict[str, float]:
+    return {
+        name: (float(seen_counts[c] / counts[c]) if counts[c] else None)
+        for c, name in enumerate(names) if c > 0
+    }
+
+
+def format_report(results: dict, shares: Dict[str, float]) -> str:
+    lines = ['predictor   region          ' + '  '.join(f'{k:>8s}' for k in HEADLINE)]
+    for predictor in ('model', 'majority'):
+        for region in REGIONS:
+            scores = results[predictor][region]
+            lines.append(f'{predictor:11s} {region:15s} ' +
+                         '  '.join(f'{scores[k]:8.2f}' for k in HEADLINE))
+    lines.append('share of each class\'s GT voxels that a camera sees: ' + ', '.join(
+        f'{name} {share:.2f}' for name, share in shares.items() if share is not None))
+    return '\n'.join(lines)
+
+
+def main(argv=None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('config')
+    parser.add_argument('checkpoint')
+    parser.add_argument('--layout', choices=('nuscenes', 'kitti'), default='nuscenes')
+    parser.add_argument('--data-args', default=DEMO_DATA_ARGS,
+                        help=f'tools/make_demo_data.py arguments (default: "{DEMO_DATA_ARGS}")')
+    parser.add_argument('--no-cameras', action='store_true', help='every image flat grey')
+    parser.add_argument('--out', help='write the scores as JSON')
+    parser.add_argument('--cfg-options', nargs='+', action=DictAction, default={})
+    args = parser.parse_args(argv)
+
+    cfg = load_config(args.config, args.cfg_options)
+    if args.no_cameras:
+        flatten_test_images(cfg, args.config)
+    views = held_out_views(args.layout, args.data_args)
+    majority = majority_grid(gt_grids(cfg.train_dataloader.dataset), cfg.num_classes)
+    metric_cfg = occupancy_metric_cfg(cfg.test_evaluator, args.config)
+    meta = gt_dataset(cfg.test_dataloader.dataset).metainfo
+    metrics = {(p, r): build_metric(metric_cfg, meta) for p in ('model', 'majority') for r in REGIONS}
+    num_classes = len(meta['classes'])
+    counts, seen_counts = np.zeros(num_classes, np.int64), np.zeros(num_classes, np.int64)
+    for pred, gt, sample in predictions(cfg, args.checkpoint):
+        seen = match_view(gt, views, sample)
+        valid = gt != IGNORE_INDEX
+        counts += np.bincount(gt[valid], minlength=num_classes)[:num_classes]
+        seen_counts += np.bincount(gt[valid & seen], minlength=num_classes)[:num_classes]
+        region_gt = dict(all=gt, camera_visible=masked_gt(gt, seen),
+                         camera_hidden=masked_gt(gt, ~seen))
+        for (predictor, region), metric in metrics.items():
+            metric.process({}, [dict(pred_occ=pred if predictor == 'model' else majority,
+                                     gt_occ=region_gt[region])])
+    results = {p: {} for p in ('model', 'majority')}
+    for (predictor, region), metric in metrics.items():
+        results[predictor][region] = metric_scores(metric)
+    shares = visible_share(seen_counts, counts, meta['classes'])
+    results['visible_share'] = shares
+    print(format_report(results, shares))
+    if args.out:
+        from projects.spot_occ.atomic_files import write_json
+        write_json(args.out, results)
+    return results
+
+
+if __name__ == '__main__':
+    main()
