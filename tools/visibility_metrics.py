@@ -15,17 +15,24 @@ scores the model and the per-voxel majority predictor of the training split with
 ``OccupancyMetric`` three times: on every voxel (what ``tools/test.py`` prints), on the voxels a
 camera sees, and on the hidden ones (the other voxels' GT set to ignored). It prints the
 headline scores of each and, per class, the share of its GT voxels that a camera sees.
+``--inspect CLASS`` adds where that class goes: what the model predicts at its camera-visible
+and at its hidden GT voxels, the height (z index) profile of its GT and predicted voxels, and
+the share of its predicted voxels within 2 voxels (Euclidean) of one of its GT voxels.
 
 ``--out`` writes ``{"visible_share": {class: share of its GT voxels seen, null if none},
 "model" and "majority": {"all" | "camera_visible" | "camera_hidden": the keys of
-tools/test.py's metrics.json}}`` (atomically).
+tools/test.py's metrics.json}}`` and, with ``--inspect``, ``"inspect": {"class",
+"visible_predicted_as" and "hidden_predicted_as" ({predicted class: voxels}), "gt_z" and
+"pred_z" (voxels per z index), "pred_near_gt"}`` (atomically).
 """
 import argparse
+import json
 import shlex
 from typing import Dict, List
 
 import numpy as np
 import torch
+from scipy import ndimage
 from _launch import flatten_test_images, load_config  # (also puts the repo root on sys.path)
 from make_demo_data import generate, train_labels
 from make_demo_data import parse_args as data_parse_args
@@ -82,6 +89,42 @@ def predictions(cfg, checkpoint: str):
                        np.asarray(sample.gt_occ.cpu(), np.uint8), sample.metainfo.get('sample_idx'))
 
 
+class ClassInspector:
+    """Where the GT and predicted voxels of one class go (``--inspect``)."""
+
+    def __init__(self, label: int, names) -> None:
+        self.label, self.names = label, list(names)
+        self.visible = np.zeros(len(names), np.int64)
+        self.hidden = np.zeros(len(names), np.int64)
+        self.gt_z = self.pred_z = None
+        self.near = self.predicted = 0
+
+    def add(self, pred: np.ndarray, gt: np.ndarray, seen: np.ndarray) -> None:
+        size, depth = len(self.names), gt.shape[2]
+        mine, predicted = gt == self.label, pred == self.label
+        self.visible += np.bincount(pred[mine & seen], minlength=size)[:size]
+        self.hidden += np.bincount(pred[mine & ~seen], minlength=size)[:size]
+        gt_z = np.bincount(np.nonzero(mine)[2], minlength=depth)
+        pred_z = np.bincount(np.nonzero(predicted)[2], minlength=depth)
+        self.gt_z = gt_z if self.gt_z is None else self.gt_z + gt_z
+        self.pred_z = pred_z if self.pred_z is None else self.pred_z + pred_z
+        if mine.any():
+            distance = ndimage.distance_transform_edt(~mine)
+            self.near += int((distance[predicted] <= 2).sum())
+        self.predicted += int(predicted.sum())
+
+    def result(self) -> dict:
+        def named(counts):
+            return {self.names[c]: int(n) for c, n in enumerate(counts) if n}
+
+        return dict(
+            visible_predicted_as=named(self.visible),
+            hidden_predicted_as=named(self.hidden),
+            gt_z=self.gt_z.tolist(),
+            pred_z=self.pred_z.tolist(),
+            pred_near_gt=self.near / self.predicted if self.predicted else None)
+
+
 def visible_share(seen_counts: np.ndarray, counts: np.ndarray, names) -> Dict[str, float]:
     return {
         name: (float(seen_counts[c] / counts[c]) if counts[c] else None)
@@ -109,6 +152,7 @@ def main(argv=None) -> dict:
     parser.add_argument('--data-args', default=DEMO_DATA_ARGS,
                         help=f'tools/make_demo_data.py arguments (default: "{DEMO_DATA_ARGS}")')
     parser.add_argument('--no-cameras', action='store_true', help='every image flat grey')
+    parser.add_argument('--inspect', metavar='CLASS', help='where this class goes (see above)')
     parser.add_argument('--out', help='write the scores as JSON')
     parser.add_argument('--cfg-options', nargs='+', action=DictAction, default={})
     args = parser.parse_args(argv)
@@ -122,12 +166,20 @@ def main(argv=None) -> dict:
     meta = gt_dataset(cfg.test_dataloader.dataset).metainfo
     metrics = {(p, r): build_metric(metric_cfg, meta) for p in ('model', 'majority') for r in REGIONS}
     num_classes = len(meta['classes'])
+    inspector = None
+    if args.inspect:
+        if args.inspect not in meta['classes']:
+            raise SystemExit(f'--inspect {args.inspect}: not a class of {args.config} '
+                             f'({", ".join(meta["classes"])})')
+        inspector = ClassInspector(list(meta['classes']).index(args.inspect), meta['classes'])
     counts, seen_counts = np.zeros(num_classes, np.int64), np.zeros(num_classes, np.int64)
     for pred, gt, sample in predictions(cfg, args.checkpoint):
         seen = match_view(gt, views, sample)
         valid = gt != IGNORE_INDEX
         counts += np.bincount(gt[valid], minlength=num_classes)[:num_classes]
         seen_counts += np.bincount(gt[valid & seen], minlength=num_classes)[:num_classes]
+        if inspector is not None:
+            inspector.add(pred, gt, seen)
         region_gt = dict(all=gt, camera_visible=masked_gt(gt, seen),
                          camera_hidden=masked_gt(gt, ~seen))
         for (predictor, region), metric in metrics.items():
@@ -139,6 +191,9 @@ def main(argv=None) -> dict:
     shares = visible_share(seen_counts, counts, meta['classes'])
     results['visible_share'] = shares
     print(format_report(results, shares))
+    if inspector is not None:
+        results['inspect'] = dict(inspector.result(), **{'class': args.inspect})
+        print(f'--inspect {args.inspect}: ' + json.dumps(results['inspect']))
     if args.out:
         from projects.spot_occ.atomic_files import write_json
         write_json(args.out, results)

@@ -5,6 +5,7 @@ sample."""
 import argparse
 import contextlib
 import io
+import json
 import os.path as osp
 import sys
 
@@ -61,8 +62,10 @@ def run(argv):
 def test_regions_split_the_scores(tiny_demo_root, checkpoint, tmp_path):
     options = tiny_test_options(tiny_demo_root)
     out = str(tmp_path / 'visibility.json')
-    result, stdout = run(
-        [DEMO_CONFIG, checkpoint, '--data-args', TINY_DATA_ARGS, '--out', out, *options])
+    result, stdout = run([
+        DEMO_CONFIG, checkpoint, '--data-args', TINY_DATA_ARGS, '--out', out, '--inspect',
+        'driveable_surface', *options
+    ])
     with contextlib.redirect_stdout(io.StringIO()):
         baselines = trivial_baselines.main([DEMO_CONFIG, *options])
     assert result['majority']['all'] == baselines['majority']
@@ -75,7 +78,13 @@ def test_regions_split_the_scores(tiny_demo_root, checkpoint, tmp_path):
         assert set(regions) == {'all', 'camera_visible', 'camera_hidden'}
         assert regions['camera_visible'] != regions['camera_hidden']
     assert 'camera_visible' in stdout and 'a camera sees' in stdout
-    assert osp.isfile(out)
+    with open(out) as file:
+        assert json.load(file) == result
+    inspected = result['inspect']
+    gt_voxels = sum(inspected['visible_predicted_as'].values()) + sum(
+        inspected['hidden_predicted_as'].values())
+    assert inspected['class'] == 'driveable_surface' and gt_voxels == sum(inspected['gt_z']) > 0
+    assert len(inspected['gt_z']) == len(inspected['pred_z']) == 8  # the tiny grid's z levels
 
 
 def test_other_generator_arguments_are_an_error(tiny_demo_root, checkpoint):
