@@ -16,14 +16,18 @@ scores the model and the per-voxel majority predictor of the training split with
 camera sees, and on the hidden ones (the other voxels' GT set to ignored). It prints the
 headline scores of each and, per class, the share of its GT voxels that a camera sees.
 ``--inspect CLASS`` adds where that class goes: what the model predicts at its camera-visible
-and at its hidden GT voxels, the height (z index) profile of its GT and predicted voxels, and
-the share of its predicted voxels within 2 voxels (Euclidean) of one of its GT voxels.
+and at its hidden GT voxels, the height (z index) profile of its GT and predicted voxels, the
+share of its predicted voxels within 2 voxels (Euclidean) of one of its GT voxels, and at its GT
+voxels the mean score of every class, ``sum_q p_qc sigmoid(up(mask_q))``, the quantity the
+output stage takes the argmax of (from the head's ``test_cfg.return_query_outputs``), and the
+share where the mask of the query most sure of the class is above 1/2.
 
 ``--out`` writes ``{"visible_share": {class: share of its GT voxels seen, null if none},
 "model" and "majority": {"all" | "camera_visible" | "camera_hidden": the keys of
 tools/test.py's metrics.json}}`` and, with ``--inspect``, ``"inspect": {"class",
 "visible_predicted_as" and "hidden_predicted_as" ({predicted class: voxels}), "gt_z" and
-"pred_z" (voxels per z index), "pred_near_gt"}`` (atomically).
+"pred_z" (voxels per z index), "pred_near_gt", "mean_scores" ({class: mean score at its GT
+voxels}), "owner_mask_above_half"}`` (atomically).
 """
 import argparse
 import json
@@ -40,6 +44,9 @@ from mmengine.config import DictAction
 from trivial_baselines import build_metric, metric_scores, occupancy_metric_cfg
 
 from projects.spot_occ.datasets.class_names import IGNORE_INDEX
+from projects.spot_occ.models.layers.sparse_trilinear import (dense_index_grid, interpolate_sparse,
+                                                              trilinear_corners)
+from projects.spot_occ.models.losses.point_sampling import gt_voxels_to_grid_points
 from projects.spot_occ.datasets.class_statistics import gt_dataset, gt_grids, majority_grid
 
 # tools/demo.sh's generator arguments for the nuScenes and SemanticKITTI layouts
@@ -75,7 +82,7 @@ def masked_gt(gt: np.ndarray, keep: np.ndarray) -> np.ndarray:
 
 
 def predictions(cfg, checkpoint: str):
-    """Yield (pred_occ, gt_occ, sample id) of every test sample, uint8 (X, Y, Z) numpy."""
+    """Yield (pred_occ, gt_occ, data sample) of every test sample, uint8 (X, Y, Z) numpy."""
     from mmdet3d.registry import MODELS
     from mmengine.runner import Runner, load_checkpoint
     model = MODELS.build(cfg.model)
@@ -86,22 +93,24 @@ def predictions(cfg, checkpoint: str):
         for batch in loader:
             for sample in model.test_step(batch):
                 yield (np.asarray(sample.pred_occ.cpu(), np.uint8),
-                       np.asarray(sample.gt_occ.cpu(), np.uint8), sample.metainfo.get('sample_idx'))
+                       np.asarray(sample.gt_occ.cpu(), np.uint8), sample)
 
 
 class ClassInspector:
     """Where the GT and predicted voxels of one class go (``--inspect``)."""
 
-    def __init__(self, label: int, names) -> None:
-        self.label, self.names = label, list(names)
+    def __init__(self, label: int, names, factor: int) -> None:
+        self.label, self.names, self.factor = label, list(names), factor
+        self.scores, self.owner_above, self.gt_voxels = np.zeros(len(names)), 0, 0
         self.visible = np.zeros(len(names), np.int64)
         self.hidden = np.zeros(len(names), np.int64)
         self.gt_z = self.pred_z = None
         self.near = self.predicted = 0
 
-    def add(self, pred: np.ndarray, gt: np.ndarray, seen: np.ndarray) -> None:
+    def add(self, pred: np.ndarray, gt: np.ndarray, seen: np.ndarray, sample) -> None:
         size, depth = len(self.names), gt.shape[2]
         mine, predicted = gt == self.label, pred == self.label
+        self._add_scores(np.flatnonzero(mine), gt.shape, sample)
         self.visible += np.bincount(pred[mine & seen], minlength=size)[:size]
         self.hidden += np.bincount(pred[mine & ~seen], minlength=size)[:size]
         gt_z = np.bincount(np.nonzero(mine)[2], minlength=depth)
@@ -113,6 +122,20 @@ class ClassInspector:
             self.near += int((distance[predicted] <= 2).sum())
         self.predicted += int(predicted.sum())
 
+    def _add_scores(self, voxels: np.ndarray, gt_shape, sample) -> None:
+        """Class scores at the (n,) flat GT voxels, the output stage's per-voxel definition."""
+        masks = sample.query_masks.float().cpu()
+        probs = sample.query_cls.float().cpu().softmax(-1)[:, :-1]  # (Q, K)
+        shape = [s // self.factor for s in gt_shape]
+        points = gt_voxels_to_grid_points(torch.from_numpy(voxels), gt_shape, self.factor)
+        cells, weights = trilinear_corners(points, shape)
+        rows = dense_index_grid(sample.mask_coords.cpu(), shape)[cells]
+        sigmoids = interpolate_sparse(masks, rows, weights).sigmoid()  # (Q, n)
+        self.scores += (probs.t() @ sigmoids).sum(1).numpy()
+        owner = int(probs[:, self.label].argmax())
+        self.owner_above += int((sigmoids[owner] > 0.5).sum())
+        self.gt_voxels += len(voxels)
+
     def result(self) -> dict:
         def named(counts):
             return {self.names[c]: int(n) for c, n in enumerate(counts) if n}
@@ -122,7 +145,12 @@ class ClassInspector:
             hidden_predicted_as=named(self.hidden),
             gt_z=self.gt_z.tolist(),
             pred_z=self.pred_z.tolist(),
-            pred_near_gt=self.near / self.predicted if self.predicted else None)
+            pred_near_gt=self.near / self.predicted if self.predicted else None,
+            mean_scores={
+                name: float(score / self.gt_voxels)
+                for name, score in zip(self.names, self.scores)
+            } if self.gt_voxels else None,
+            owner_mask_above_half=self.owner_above / self.gt_voxels if self.gt_voxels else None)
 
 
 def visible_share(seen_counts: np.ndarray, counts: np.ndarray, names) -> Dict[str, float]:
@@ -158,6 +186,9 @@ def main(argv=None) -> dict:
     args = parser.parse_args(argv)
 
     cfg = load_config(args.config, args.cfg_options)
+    if args.inspect:
+        head = cfg.model.occ_head
+        head.test_cfg = dict(head.get('test_cfg') or {}, return_query_outputs=True)
     if args.no_cameras:
         flatten_test_images(cfg, args.config)
     views = held_out_views(args.layout, args.data_args)
@@ -171,15 +202,17 @@ def main(argv=None) -> dict:
         if args.inspect not in meta['classes']:
             raise SystemExit(f'--inspect {args.inspect}: not a class of {args.config} '
                              f'({", ".join(meta["classes"])})')
-        inspector = ClassInspector(list(meta['classes']).index(args.inspect), meta['classes'])
+        inspector = ClassInspector(
+            list(meta['classes']).index(args.inspect), meta['classes'],
+            cfg.model.occ_head.upsample_factor)
     counts, seen_counts = np.zeros(num_classes, np.int64), np.zeros(num_classes, np.int64)
     for pred, gt, sample in predictions(cfg, args.checkpoint):
-        seen = match_view(gt, views, sample)
+        seen = match_view(gt, views, sample.metainfo.get('sample_idx'))
         valid = gt != IGNORE_INDEX
         counts += np.bincount(gt[valid], minlength=num_classes)[:num_classes]
         seen_counts += np.bincount(gt[valid & seen], minlength=num_classes)[:num_classes]
         if inspector is not None:
-            inspector.add(pred, gt, seen)
+            inspector.add(pred, gt, seen, sample)
         region_gt = dict(all=gt, camera_visible=masked_gt(gt, seen),
                          camera_hidden=masked_gt(gt, ~seen))
         for (predictor, region), metric in metrics.items():

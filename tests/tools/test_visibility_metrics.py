@@ -85,6 +85,10 @@ def test_regions_split_the_scores(tiny_demo_root, checkpoint, tmp_path):
         inspected['hidden_predicted_as'].values())
     assert inspected['class'] == 'driveable_surface' and gt_voxels == sum(inspected['gt_z']) > 0
     assert len(inspected['gt_z']) == len(inspected['pred_z']) == 8  # the tiny grid's z levels
+    # the class with the greatest mean score at a voxel is its label unless empty by activity
+    scores = inspected['mean_scores']
+    assert set(scores) == set(shares) | {'empty'} and all(v >= 0 for v in scores.values())
+    assert 0.0 <= inspected['owner_mask_above_half'] <= 1.0
 
 
 def test_other_generator_arguments_are_an_error(tiny_demo_root, checkpoint):

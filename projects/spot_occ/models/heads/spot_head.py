@@ -40,7 +40,8 @@ Predictions = Tuple[List[torch.Tensor], List[List[torch.Tensor]], Optional[DNQue
 Decoded = Tuple[List[torch.Tensor], List[torch.Tensor], List[Optional[List[torch.Tensor]]],
                 Optional[DNQueries]]
 QUERY_GUIDANCES = dict(spot=('predicted', 'none'), masked=('predicted', ), dense=('none', ))
-TEST_CFG = dict(return_layer_masks=False, predict_chunk_size=65536)
+TEST_CFG = dict(return_layer_masks=False, return_query_outputs=False,
+                predict_chunk_size=65536)
 
 
 def head_settings(cross_attn_type: str, query_guidance: Optional[str],
@@ -136,8 +137,9 @@ class SPOTHead(BaseModule):
         criterion (dict): ``MaskSetCriterion`` config without ``num_classes`` and
             ``upsample_factor``.
         train_cfg (dict, optional): must be empty (nothing to configure).
-        test_cfg (dict, optional): ``return_layer_masks`` (bool, False), ``predict_chunk_size``
-            (int, 65536: output voxels upsampled at a time by the output stage).
+        test_cfg (dict, optional): ``return_layer_masks`` (bool, False),
+            ``return_query_outputs`` (bool, False), ``predict_chunk_size`` (int, 65536: output
+            voxels upsampled at a time by the output stage); see :meth:`predict`.
         init_cfg (dict, optional): Defaults to None.
     """
 
@@ -334,7 +336,10 @@ class SPOTHead(BaseModule):
         """Semantic occupancy at GT resolution from the last prediction set.
 
         With ``test_cfg.return_layer_masks`` also sets ``data_sample.layer_masks``: (S, Q, V_b)
-        bool masks (sigmoid >= 0.5) of the matching queries on the mask-feature voxels.
+        bool masks (sigmoid >= 0.5) of the matching queries on the mask-feature voxels. With
+        ``test_cfg.return_query_outputs`` also sets the last set's ``data_sample.query_cls``
+        (Q, K + 1) and ``query_masks`` (Q, V_b) logits and their ``mask_coords`` (V_b, 3), the
+        inputs of the output stage (``semantic_from_sparse_masks``).
 
         Returns:
             list[torch.Tensor]: B uint8 (fX, fY, fZ) label grids.
@@ -343,11 +348,15 @@ class SPOTHead(BaseModule):
         all_cls, _, all_masks, _ = self._decode(memories, grid, batch_data_samples)
         results = []
         for b in range(grid.batch_size):
+            coords = grid.coords[grid.rows(b)]
             results.append(
-                semantic_from_sparse_masks(all_cls[-1][b], all_masks[-1][b],
-                                           grid.coords[grid.rows(b)], grid.spatial_shape,
-                                           self.upsample_factor,
+                semantic_from_sparse_masks(all_cls[-1][b], all_masks[-1][b], coords,
+                                           grid.spatial_shape, self.upsample_factor,
                                            self.test_cfg['predict_chunk_size']))
+            if self.test_cfg['return_query_outputs']:
+                sample = batch_data_samples[b]
+                sample.query_cls, sample.query_masks = all_cls[-1][b], all_masks[-1][b]
+                sample.mask_coords = coords
             if self.test_cfg['return_layer_masks']:
                 batch_data_samples[b].layer_masks = torch.stack(
                     [masks[b] >= 0 for masks in all_masks])
