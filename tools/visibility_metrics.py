@@ -36,18 +36,19 @@ from typing import Dict, List
 
 import numpy as np
 import torch
-from scipy import ndimage
 from _launch import flatten_test_images, load_config  # (also puts the repo root on sys.path)
-from make_demo_data import generate, train_labels
+from make_demo_data import generate
 from make_demo_data import parse_args as data_parse_args
+from make_demo_data import train_labels
 from mmengine.config import DictAction
+from scipy import ndimage
 from trivial_baselines import build_metric, metric_scores, occupancy_metric_cfg
 
 from projects.spot_occ.datasets.class_names import IGNORE_INDEX
+from projects.spot_occ.datasets.class_statistics import gt_dataset, gt_grids, majority_grid
 from projects.spot_occ.models.layers.sparse_trilinear import (dense_index_grid, interpolate_sparse,
                                                               trilinear_corners)
 from projects.spot_occ.models.losses.point_sampling import gt_voxels_to_grid_points
-from projects.spot_occ.datasets.class_statistics import gt_dataset, gt_grids, majority_grid
 
 # tools/demo.sh's generator arguments for the nuScenes and SemanticKITTI layouts
 DEMO_DATA_ARGS = '--num-train 40 --num-val 4 --nuscenes-range-scale 0.5 --building-shell 1.0'
@@ -92,8 +93,8 @@ def predictions(cfg, checkpoint: str):
     with torch.no_grad():
         for batch in loader:
             for sample in model.test_step(batch):
-                yield (np.asarray(sample.pred_occ.cpu(), np.uint8),
-                       np.asarray(sample.gt_occ.cpu(), np.uint8), sample)
+                yield (np.asarray(sample.pred_occ.cpu(),
+                                  np.uint8), np.asarray(sample.gt_occ.cpu(), np.uint8), sample)
 
 
 class ClassInspector:
@@ -137,6 +138,7 @@ class ClassInspector:
         self.gt_voxels += len(voxels)
 
     def result(self) -> dict:
+
         def named(counts):
             return {self.names[c]: int(n) for c, n in enumerate(counts) if n}
 
@@ -165,10 +167,11 @@ def format_report(results: dict, shares: Dict[str, float]) -> str:
     for predictor in ('model', 'majority'):
         for region in REGIONS:
             scores = results[predictor][region]
-            lines.append(f'{predictor:11s} {region:15s} ' +
-                         '  '.join(f'{scores[k]:8.2f}' for k in HEADLINE))
-    lines.append('share of each class\'s GT voxels that a camera sees: ' + ', '.join(
-        f'{name} {share:.2f}' for name, share in shares.items() if share is not None))
+            lines.append(f'{predictor:11s} {region:15s} ' + '  '.join(f'{scores[k]:8.2f}'
+                                                                      for k in HEADLINE))
+    lines.append('share of each class\'s GT voxels that a camera sees: ' +
+                 ', '.join(f'{name} {share:.2f}'
+                           for name, share in shares.items() if share is not None))
     return '\n'.join(lines)
 
 
@@ -177,8 +180,10 @@ def main(argv=None) -> dict:
     parser.add_argument('config')
     parser.add_argument('checkpoint')
     parser.add_argument('--layout', choices=('nuscenes', 'kitti'), default='nuscenes')
-    parser.add_argument('--data-args', default=DEMO_DATA_ARGS,
-                        help=f'tools/make_demo_data.py arguments (default: "{DEMO_DATA_ARGS}")')
+    parser.add_argument(
+        '--data-args',
+        default=DEMO_DATA_ARGS,
+        help=f'tools/make_demo_data.py arguments (default: "{DEMO_DATA_ARGS}")')
     parser.add_argument('--no-cameras', action='store_true', help='every image flat grey')
     parser.add_argument('--inspect', metavar='CLASS', help='where this class goes (see above)')
     parser.add_argument('--out', help='write the scores as JSON')
@@ -195,7 +200,11 @@ def main(argv=None) -> dict:
     majority = majority_grid(gt_grids(cfg.train_dataloader.dataset), cfg.num_classes)
     metric_cfg = occupancy_metric_cfg(cfg.test_evaluator, args.config)
     meta = gt_dataset(cfg.test_dataloader.dataset).metainfo
-    metrics = {(p, r): build_metric(metric_cfg, meta) for p in ('model', 'majority') for r in REGIONS}
+    metrics = {
+        (p, r): build_metric(metric_cfg, meta)
+        for p in ('model', 'majority')
+        for r in REGIONS
+    }
     num_classes = len(meta['classes'])
     inspector = None
     if args.inspect:
@@ -213,11 +222,12 @@ def main(argv=None) -> dict:
         seen_counts += np.bincount(gt[valid & seen], minlength=num_classes)[:num_classes]
         if inspector is not None:
             inspector.add(pred, gt, seen, sample)
-        region_gt = dict(all=gt, camera_visible=masked_gt(gt, seen),
-                         camera_hidden=masked_gt(gt, ~seen))
+        region_gt = dict(
+            all=gt, camera_visible=masked_gt(gt, seen), camera_hidden=masked_gt(gt, ~seen))
         for (predictor, region), metric in metrics.items():
-            metric.process({}, [dict(pred_occ=pred if predictor == 'model' else majority,
-                                     gt_occ=region_gt[region])])
+            metric.process({}, [
+                dict(pred_occ=pred if predictor == 'model' else majority, gt_occ=region_gt[region])
+            ])
     results = {p: {} for p in ('model', 'majority')}
     for (predictor, region), metric in metrics.items():
         results[predictor][region] = metric_scores(metric)

@@ -134,6 +134,9 @@ def test_axis_upsampling_samples_like_pytorch(size, factor, dim):
     expected = torch.nn.functional.interpolate(
         lines, scale_factor=factor, mode='linear', align_corners=False)
     torch.testing.assert_close(  # float32 weights (PyTorch's, and ours): 1/3 is not dyadic
-        out.movedim(dim, -1).reshape(1, -1, size * factor), expected, rtol=0, atol=1e-6)
+        out.movedim(dim, -1).reshape(1, -1, size * factor),
+        expected,
+        rtol=0,
+        atol=1e-6)
     slots = axis.output[axis.output >= 0]
     assert torch.equal(slots.sort().values, torch.arange(size * factor))  # a partition

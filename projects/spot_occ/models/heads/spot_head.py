@@ -40,8 +40,7 @@ Predictions = Tuple[List[torch.Tensor], List[List[torch.Tensor]], Optional[DNQue
 Decoded = Tuple[List[torch.Tensor], List[torch.Tensor], List[Optional[List[torch.Tensor]]],
                 Optional[DNQueries]]
 QUERY_GUIDANCES = dict(spot=('predicted', 'none'), masked=('predicted', ), dense=('none', ))
-TEST_CFG = dict(return_layer_masks=False, return_query_outputs=False,
-                predict_chunk_size=65536)
+TEST_CFG = dict(return_layer_masks=False, return_query_outputs=False, predict_chunk_size=65536)
 
 
 def head_settings(cross_attn_type: str, query_guidance: Optional[str],

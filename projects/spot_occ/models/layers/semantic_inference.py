@@ -25,8 +25,9 @@ product, ``chunk_size`` voxels at a time; a cell away from the grid's faces has 
 the same weights, so its block is one (f^3, 8) @ (8, C Q) product instead. The activity is
 upsampled by broadcast lerps between consecutive planes (:func:`_upsample_axis`), with no
 gather at full resolution. The host synchronises four times per call (the class counts, the
-undecided cells, interior or not), never per chunk. Peak memory ~ 4 X Y Z Q floats (the padded grid, two scratch buffers, one
-bound; the other bound reuses a scratch buffer) + N (4 + 1 + 1) bytes + 3 chunk_size Q floats.
+undecided cells, interior or not), never per chunk. Peak memory ~ 4 X Y Z Q floats (the
+padded grid, two scratch buffers, one bound; the other bound reuses a scratch buffer)
++ N (4 + 1 + 1) bytes + 3 chunk_size Q floats.
 """
 import math
 from typing import List, Sequence, Tuple
