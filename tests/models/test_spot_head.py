@@ -6,6 +6,7 @@ from mmdet3d.structures import Det3DDataSample
 
 import projects.spot_occ  # noqa: F401
 from projects.spot_occ.models.heads.dn_query_generator import class_presence_per_cell
+from projects.spot_occ.models.layers.semantic_inference import semantic_from_sparse_masks
 from projects.spot_occ.models.utils.sparse_voxels import SparseVoxels
 
 C, K = 24, 4
@@ -136,6 +137,15 @@ def test_predict_shapes_and_layer_masks():
     num_voxels = int(mask_features.batch_mask(1).sum())
     assert samples[1].layer_masks.shape == (4, 5, num_voxels)
     assert samples[1].layer_masks.dtype == torch.bool
+    assert not hasattr(samples[1], 'query_masks')
+    head.test_cfg['return_query_outputs'] = True
+    with torch.no_grad():
+        out = head.predict(levels, mask_features, samples)
+    for sample, labels in zip(samples, out):  # the output stage's inputs give its labels
+        assert sample.query_masks.shape == (5, sample.mask_coords.shape[0])
+        assert torch.equal(
+            semantic_from_sparse_masks(sample.query_cls, sample.query_masks, sample.mask_coords,
+                                       mask_features.spatial_shape, head.upsample_factor), labels)
 
 
 @pytest.mark.parametrize('cross_attn_type', ['spot', 'masked'])
