@@ -34,6 +34,8 @@ if [ "$DATASET" = occ3d ]; then
     DATA_ARGS="--format occ3d --num-train 10 --num-val 1 --occ3d-range-scale 0.5 --grid 100 100 16 --building-shell 1.0"
 else
     LAYOUTS="nuScenes-Occupancy and SemanticKITTI layouts"
+    # tools/visibility_metrics.py regenerates the held-out scenes from these (its default
+    # --data-args): keep the two equal
     DATA_ARGS="--num-train 40 --num-val 4 --nuscenes-range-scale 0.5 --building-shell 1.0"
 fi
 echo "== 1/6 synthetic driving world -> $DATA ($LAYOUTS)"
