@@ -84,6 +84,23 @@ def prepare_config(args):
     return cfg
 
 
+def load_weights(load, checkpoint: str, config_path: str) -> None:
+    """Run ``load(strict=True)`` (``mmengine.runner.load_checkpoint`` or
+    ``Runner.load_checkpoint`` with the checkpoint bound) and turn a mismatch into an error that
+    names both files.
+
+    mmengine loads non-strictly by default: a checkpoint of another model (other neck strides,
+    channels or classes) only logs a warning, and the weights it could not place stay random, so
+    a test then prints the scores of an untrained model. Every tool that evaluates a checkpoint
+    loads it through here.
+    """
+    try:
+        load(strict=True)
+    except RuntimeError as error:
+        raise SystemExit(f'{checkpoint}: its weights do not fit the model of {config_path} (was '
+                         f'it trained with other --cfg-options?): {error}') from None
+
+
 def close_distributed() -> None:
     """Destroy the process group a distributed run opened, before the interpreter exits.
 

@@ -5,7 +5,10 @@
 # layout, configs/spot_occ_demo.py), work_dirs/demo_kitti/ (SemanticKITTI layout,
 # configs/spot_occ_kitti_demo.py) or work_dirs/demo_occ3d/ (Occ3D-nuScenes layout,
 # configs/spot_occ_occ3d_demo.py). DEMO_DATA_ARGS and DEMO_TRAIN_ARGS override the arguments of
-# tools/make_demo_data.py and tools/train.py; DEMO_AMP=0/1 turns bf16 autocast off/on.
+# tools/make_demo_data.py and tools/train.py (training only: schedule, seed, augmentation);
+# DEMO_CFG_OPTIONS="key=value ..." is passed as --cfg-options to every step that builds the config
+# (training, both tests, baselines, pictures), the way to change the demo's model; DEMO_AMP=0/1
+# turns bf16 autocast off/on.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-.venv/bin/python}
@@ -26,6 +29,9 @@ if [ -z "${DEMO_AMP:-}" ]; then
 fi
 AMP_ARGS=()
 [ "$DEMO_AMP" = 1 ] && AMP_ARGS=(--amp)
+CFG_ARGS=()
+# shellcheck disable=SC2206  # word-split on purpose: one key=value per word
+[ -n "${DEMO_CFG_OPTIONS:-}" ] && CFG_ARGS=(--cfg-options $DEMO_CFG_OPTIONS)
 mkdir -p "$WORK"
 
 if [ "$DATASET" = occ3d ]; then
@@ -42,20 +48,22 @@ echo "== 1/6 synthetic driving world -> $DATA ($LAYOUTS)"
 "$PY" tools/make_demo_data.py --out "$DATA" ${DEMO_DATA_ARGS:-$DATA_ARGS}
 
 echo "== 2/6 training $CONFIG on CPU (bf16 autocast: DEMO_AMP=$DEMO_AMP)"
-"$PY" tools/train.py "$CONFIG" --work-dir "$WORK" "${AMP_ARGS[@]}" ${DEMO_TRAIN_ARGS:-}
+"$PY" tools/train.py "$CONFIG" --work-dir "$WORK" "${AMP_ARGS[@]}" "${CFG_ARGS[@]}" ${DEMO_TRAIN_ARGS:-}
 CKPT=$(cat "$WORK/last_checkpoint")
 
 echo "== 3/6 tools/test.py on the held-out scenes ($CKPT)"
-"$PY" tools/test.py "$CONFIG" "$CKPT" --work-dir "$WORK" --out "$WORK/metrics.json"
+"$PY" tools/test.py "$CONFIG" "$CKPT" --work-dir "$WORK" --out "$WORK/metrics.json" "${CFG_ARGS[@]}"
 
 echo "== 4/6 the same without cameras (every image flat grey): what the scene prior alone gives"
-"$PY" tools/test.py "$CONFIG" "$CKPT" --work-dir "$WORK" --no-cameras --out "$WORK/no_cameras.json"
+"$PY" tools/test.py "$CONFIG" "$CKPT" --work-dir "$WORK" --no-cameras --out "$WORK/no_cameras.json" \
+    "${CFG_ARGS[@]}"
 
 echo "== 5/6 trivial baselines on the same scenes"
-"$PY" tools/trivial_baselines.py "$CONFIG" --out "$WORK/trivial_baselines.json"
+"$PY" tools/trivial_baselines.py "$CONFIG" --out "$WORK/trivial_baselines.json" "${CFG_ARGS[@]}"
 
 echo "== 6/6 pictures -> $WORK/vis"
-"$PY" tools/visualize.py "$CONFIG" --checkpoint "$CKPT" --out-dir "$WORK/vis" --num-samples 2
+"$PY" tools/visualize.py "$CONFIG" --checkpoint "$CKPT" --out-dir "$WORK/vis" --num-samples 2 \
+    "${CFG_ARGS[@]}"
 
 "$PY" tools/demo_summary.py --model "$WORK/metrics.json" \
     --baseline no_cameras="$WORK/no_cameras.json" --baselines "$WORK/trivial_baselines.json" \

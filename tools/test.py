@@ -12,7 +12,8 @@ right after ``LoadMultiViewImages``), so the scores are those of the scene prior
 import argparse
 import os.path as osp
 
-from _launch import add_common_args, close_distributed, flatten_test_images, prepare_config
+from _launch import (add_common_args, close_distributed, flatten_test_images, load_weights,
+                     prepare_config)
 
 NO_CAMERAS_NOTE = ('--no-cameras: every camera image was replaced by flat grey (FlatImages '
                    'after LoadMultiViewImages); these scores are of the scene prior alone')
@@ -39,10 +40,12 @@ def main(argv=None):
     if not osp.isfile(args.checkpoint):
         raise SystemExit(f'checkpoint not found: {args.checkpoint}')
     cfg = prepare_config(args)
-    cfg.load_from = args.checkpoint
+    cfg.load_from = None  # loaded strictly below, not by the runner's non-strict load_from
     if args.no_cameras:
         flatten_test_images(cfg, args.config)
     runner = Runner.from_cfg(cfg)
+    load_weights(lambda strict: runner.load_checkpoint(
+        args.checkpoint, map_location='cpu', strict=strict), args.checkpoint, args.config)
     if args.no_cameras:
         runner.logger.info(NO_CAMERAS_NOTE)
     metrics = runner.test()

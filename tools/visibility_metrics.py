@@ -36,7 +36,7 @@ from typing import Dict, List
 
 import numpy as np
 import torch
-from _launch import flatten_test_images, load_config  # (also puts the repo root on sys.path)
+from _launch import flatten_test_images, load_config, load_weights  # (repo root on sys.path)
 from make_demo_data import generate
 from make_demo_data import parse_args as data_parse_args
 from make_demo_data import train_labels
@@ -82,12 +82,13 @@ def masked_gt(gt: np.ndarray, keep: np.ndarray) -> np.ndarray:
     return np.where(keep, gt, IGNORE_INDEX).astype(np.uint8)
 
 
-def predictions(cfg, checkpoint: str):
+def predictions(cfg, checkpoint: str, config_path: str):
     """Yield (pred_occ, gt_occ, data sample) of every test sample, uint8 (X, Y, Z) numpy."""
     from mmdet3d.registry import MODELS
     from mmengine.runner import Runner, load_checkpoint
     model = MODELS.build(cfg.model)
-    load_checkpoint(model, checkpoint, map_location='cpu')
+    load_weights(lambda strict: load_checkpoint(
+        model, checkpoint, map_location='cpu', strict=strict), checkpoint, config_path)
     model.eval()
     loader = Runner.build_dataloader(cfg.test_dataloader)
     with torch.no_grad():
@@ -215,7 +216,7 @@ def main(argv=None) -> dict:
             list(meta['classes']).index(args.inspect), meta['classes'],
             cfg.model.occ_head.upsample_factor)
     counts, seen_counts = np.zeros(num_classes, np.int64), np.zeros(num_classes, np.int64)
-    for pred, gt, sample in predictions(cfg, args.checkpoint):
+    for pred, gt, sample in predictions(cfg, args.checkpoint, args.config):
         seen = match_view(gt, views, sample.metainfo.get('sample_idx'))
         valid = gt != IGNORE_INDEX
         counts += np.bincount(gt[valid], minlength=num_classes)[:num_classes]

@@ -191,6 +191,30 @@ def downsample_depth(gt_depth: torch.Tensor, downsample: int) -> torch.Tensor:
     return torch.where(torch.isinf(depth), torch.zeros_like(depth), depth)
 
 
+def depth_bin_targets(gt_depth: torch.Tensor, probs_shape: Sequence[int], depth_min: float,
+                      depth_step: float, downsample: int) -> Tuple[torch.Tensor, torch.Tensor]:
+    """The GT depth bin of every feature pixel, as the depth loss sees it.
+
+    Args:
+        gt_depth (torch.Tensor): (B, N, H, W) metric depth, 0 where no LiDAR point.
+        probs_shape (Sequence[int]): shape (B, N, D, h, w) of the depth predictions.
+        depth_min (float): lower edge of the first bin (m).
+        depth_step (float): bin width (m).
+        downsample (int): image-to-feature stride.
+
+    Returns:
+        tuple: ``bins`` (B, N, h, w) long, the bin of the nearest LiDAR depth in each patch, and
+        ``valid`` (B, N, h, w) bool, False where the patch has no depth or it is outside the D
+        bins.
+    """
+    depth = downsample_depth(gt_depth, downsample)  # (B, N, h, w)
+    if tuple(depth.shape[2:]) != tuple(probs_shape[3:]):
+        raise ValueError(f'lss_functional.py: pooled GT depth {tuple(depth.shape)} does not '
+                         f'match depth predictions {tuple(probs_shape)}')
+    bins = torch.floor((depth - depth_min) / depth_step).long()
+    return bins, (depth > 0) & (bins >= 0) & (bins < probs_shape[2])
+
+
 def depth_loss(gt_depth: torch.Tensor, depth_probs: torch.Tensor, depth_min: float,
                depth_step: float, downsample: int) -> torch.Tensor:
     """BCE between predicted depth distributions and the one-hot GT depth bin.
@@ -211,12 +235,8 @@ def depth_loss(gt_depth: torch.Tensor, depth_probs: torch.Tensor, depth_min: flo
         torch.Tensor: scalar loss.
     """
     num_bins = depth_probs.shape[2]
-    depth = downsample_depth(gt_depth, downsample)  # (B, N, h, w)
-    if depth.shape[2:] != depth_probs.shape[3:]:
-        raise ValueError(f'lss_functional.py: pooled GT depth {tuple(depth.shape)} does not '
-                         f'match depth predictions {tuple(depth_probs.shape)}')
-    bins = torch.floor((depth - depth_min) / depth_step).long()  # (B, N, h, w)
-    valid = (depth > 0) & (bins >= 0) & (bins < num_bins)
+    bins, valid = depth_bin_targets(gt_depth, depth_probs.shape, depth_min, depth_step,
+                                    downsample)
     probs = depth_probs.permute(0, 1, 3, 4, 2)[valid].float()  # (M, D)
     target = F.one_hot(bins[valid], num_bins).to(probs.dtype)  # (M, D)
     with torch.autocast(probs.device.type, enabled=False):

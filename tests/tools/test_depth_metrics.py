@@ -1,0 +1,59 @@
+"""tools/depth_metrics.py: its scores on known distributions, and on a tiny synthetic world the
+pixel rays at their GT depth land on occupied GT voxels, the references score what they must,
+and the pixel counts add up."""
+import contextlib
+import io
+import os.path as osp
+import sys
+
+import pytest
+import torch
+
+from tests.conftest import REPO_ROOT
+from tests.tools.test_visibility_metrics import DEMO_CONFIG, checkpoint, tiny_test_options  # noqa: F401,E501
+
+sys.path.append(osp.join(REPO_ROOT, 'tools'))  # the tools import their siblings by name
+import depth_metrics  # noqa: E402
+
+
+def test_scores_of_known_distributions():
+    centres = torch.tensor([1.5, 2.5, 3.5, 4.5])
+    bins = torch.tensor([0, 1, 3])
+    depth = torch.tensor([1.2, 2.5, 4.9])
+    exact = torch.nn.functional.one_hot(bins, 4).float()
+    s = depth_metrics.scores(exact, bins, depth, centres)
+    assert s['pixels'] == 3 and s['bin_accuracy'] == 100 and s['gt_bin_prob'] == 100
+    assert s['median_abs_error_m'] == pytest.approx(0.3)  # errors 0.3, 0.0, 0.4
+    off_by_one = torch.nn.functional.one_hot(torch.tensor([1, 2, 2]), 4).float()
+    s = depth_metrics.scores(off_by_one, bins, depth, centres)
+    assert s['bin_accuracy'] == 0 and s['within_1_bin'] == 100 and s['gt_bin_prob'] == 0
+    uniform = torch.full((3, 4), 0.25)
+    s = depth_metrics.scores(uniform, bins, depth, centres)
+    assert s['gt_bin_prob'] == pytest.approx(25.0)
+    assert s['median_abs_error_m'] == pytest.approx(0.5)  # expected depth 3.0 everywhere
+    assert depth_metrics.scores(exact[:0], bins[:0], depth[:0], centres)['bin_accuracy'] is None
+
+
+@pytest.mark.parametrize('split', ['train', 'val'])
+def test_tool_on_a_tiny_world(tiny_demo_root, checkpoint, split, tmp_path):  # noqa: F811
+    out = str(tmp_path / 'depth.json')
+    with contextlib.redirect_stdout(io.StringIO()) as stdout:
+        result = depth_metrics.main([
+            DEMO_CONFIG, checkpoint, '--split', split, '--out', out,
+            *tiny_test_options(tiny_demo_root)
+        ])
+    assert set(result) == {'model', 'uniform', 'pixel_prior'}
+    model, prior = result['model'], result['pixel_prior']
+    bands = [g for g in model if g.startswith('band_')]
+    assert sum(model[g]['pixels'] for g in bands) == model['all']['pixels'] > 0
+    classes = [g for g in model if g not in ('all', 'unassigned') and g not in bands]
+    assert sum(model[g]['pixels'] for g in classes + ['unassigned']) == model['all']['pixels']
+    # a pixel's ray at its GT depth meets the surface its LiDAR point lies on
+    assert model['unassigned']['pixels'] < 0.5 * model['all']['pixels']
+    assert 'driveable_surface' in classes
+    num_bins = 36  # the demo config's 1 m bins over 1-37 m
+    assert result['uniform']['all']['gt_bin_prob'] == pytest.approx(100 / num_bins, rel=1e-4)
+    if split == 'train':  # the prior is the train split's most frequent bin per pixel
+        assert prior['all']['bin_accuracy'] > 50
+    assert 0 <= model['all']['bin_accuracy'] <= 100
+    assert 'pixel_prior' in stdout.getvalue() and osp.exists(out)
