@@ -1,6 +1,6 @@
 # Tiny CPU SPOT-Occ on the synthetic demo world in the nuScenes layout
 # (tools/make_demo_data.py --nuscenes-range-scale 0.5 --building-shell 1.0): 6 cameras at
-# 128x352 over +-25.6 m, GT 128x128x16 (0.4 m), LSS grid 64x64x8 (0.8 m, the paper's nuScenes
+# 128x352 (features at stride 8) over +-25.6 m, GT 128x128x16 (0.4 m), LSS grid 64x64x8 (0.8 m, the paper's nuScenes
 # LSS voxel) = GT / 2. The model is the paper's at demo size
 # (configs/_base_/models/spot_occ_demo.py); `make demo` trains it on 2 CPU cores (README, Demo).
 _base_ = [
@@ -29,8 +29,16 @@ class_weight = [
     1.9878, 1.3698, 1.2355, 1.2642, 1.4265, 0.1
 ]
 
+# image features at stride 8 (the neck's four levels brought to 1/8, not 1/16): 16x44 rays per
+# camera, the paper's feature size at 256x704 / 16, where stride 16 at the demo's half-size
+# images gives 8x22. A facade at 10-25 m is one 16-pixel feature row or less at stride 16: with
+# stride 8 its pixels get 4.6x the feature pixels whose nearest LiDAR point is manmade, and
+# manmade goes from 5.79 to 14.41 at the same step time (README, Demo).
+image_downsample = 8
 model = dict(
+    img_neck=dict(upsample_strides=[0.5, 1, 2, 4]),
     view_transformer=dict(
+        downsample=image_downsample,
         image_size=input_size,
         depth_bins=depth_bins,
         point_cloud_range=point_cloud_range,
