@@ -30,7 +30,7 @@ def test_scores_of_known_distributions():
     uniform = torch.full((3, 4), 0.25)
     s = depth_metrics.scores(uniform, bins, depth, centres)
     assert s['gt_bin_prob'] == pytest.approx(25.0)
-    assert s['median_abs_error_m'] == pytest.approx(0.5)  # expected depth 3.0 everywhere
+    assert s['median_abs_error_m'] == pytest.approx(1.8)  # expected depth 3.0: 1.8, 0.5, 1.9
     assert depth_metrics.scores(exact[:0], bins[:0], depth[:0], centres)['bin_accuracy'] is None
 
 
