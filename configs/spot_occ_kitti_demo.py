@@ -1,11 +1,12 @@
 # Tiny CPU SPOT-Occ on the synthetic demo world in the SemanticKITTI layout
-# (tools/make_demo_data.py --building-shell 1.0): one front camera at 128x416 over
-# SemanticKITTI's 51.2 m x 51.2 m, GT 128x128x16 (0.4 m), LSS grid 64x64x8 (0.8 m) = GT / 2,
-# the paper's KITTI factor. The model is the nuScenes demo's
-# (configs/_base_/models/spot_occ_demo.py: ResNet-18 at quarter width in place of
-# EfficientNet-B7, 48-channel pyramid and head, 3 decoder layers, 20 queries) with the KITTI
-# training choices (x/y/z flips); batch 2 (the depth net's BatchNorm of camera parameters needs
-# 2 images).
+# (tools/make_demo_data.py --num-train 240 --building-shell 1.0 --format kitti): one front
+# camera at 128x416 (features at stride 8) over SemanticKITTI's 51.2 m x 51.2 m, GT
+# 128x128x16 (0.4 m), LSS grid 64x64x8 (0.8 m) = GT / 2, the paper's KITTI factor. The model is
+# the nuScenes demo's (configs/_base_/models/spot_occ_demo.py: ResNet-18 at quarter width in
+# place of EfficientNet-B7, 48-channel pyramid and head, 3 decoder layers, 20 queries) with the
+# KITTI training choices (x/y/z flips); batch 2 (the depth net's BatchNorm of camera parameters
+# needs 2 images). 240 training frames, the nuScenes demo's 40 scenes x 6 cameras in images, and
+# its 1200 iterations: with 40 frames and 600 iterations one camera saw too little (README, Demo).
 _base_ = [
     './_base_/datasets/kitti_occ.py', './_base_/models/spot_occ_demo.py',
     './_base_/schedules/demo_cpu.py'
@@ -19,20 +20,24 @@ upsample_factor = 2  # GT grid / LSS grid
 lss_grid_size = [size // upsample_factor for size in occ_size]  # 64 x 64 x 8
 depth_range = (1.0, 58.0)  # the grid's far corners are 57.2 m from the camera
 depth_bins = (*depth_range, 1.0)  # 57 bins
-# Voxel counts per class of the demo's 40 training frames and the CE weights made from them
+# Voxel counts per class of the demo's 240 training frames and the CE weights made from them
 # (docs/design.md sec 4, `tools/class_frequencies.py configs/spot_occ_kitti_demo.py`), then the
 # no-object weight.
 class_frequencies = [
-    4913991, 10653, 667, 887, 6929, 17494, 1779, 581, 879, 128899, 17930, 67967, 3385, 51856, 4856,
-    13333, 1793, 84181, 2877, 215
+    29621429, 66504, 4256, 5209, 41024, 104420, 10344, 3660, 5203, 776141, 109091, 410149, 19033,
+    304406, 27023, 79444, 11124, 490223, 16146, 1032
 ]
 class_weight = [
-    1.0000, 1.6614, 2.3694, 2.2699, 1.7423, 1.5771, 2.0588, 2.4208, 2.2729, 1.3094, 1.5731, 1.3847,
-    1.8958, 1.4192, 1.8152, 1.6222, 2.0566, 1.3586, 1.9345, 2.8689, 0.1
+    1.0000, 1.5492, 2.0589, 2.0103, 1.6197, 1.4887, 1.8611, 2.0967, 2.0105, 1.2685, 1.4831, 1.3311,
+    1.7459, 1.3626, 1.6859, 1.5248, 1.8465, 1.3130, 1.7755, 2.4792, 0.1
 ]
 
+# image features at stride 8, as the nuScenes demo (configs/spot_occ_demo.py)
+image_downsample = 8
 model = dict(
+    img_neck=dict(upsample_strides=[0.5, 1, 2, 4]),
     view_transformer=dict(
+        downsample=image_downsample,
         image_size=input_size,
         depth_bins=depth_bins,
         point_cloud_range=point_cloud_range,
@@ -42,6 +47,14 @@ model = dict(
         upsample_factor=upsample_factor,
         criterion=dict(
             class_frequencies=class_frequencies, loss_cls=dict(class_weight=class_weight))))
+
+# 1200 iterations of batch 2, the step x0.1 at 960 (80%), as the nuScenes demo
+max_iters = 1200
+param_scheduler = [
+    dict(_base_.param_scheduler[0], end=max_iters, milestones=[int(0.8 * max_iters)])
+]
+train_cfg = dict(max_iters=max_iters, val_interval=max_iters)
+default_hooks = dict(checkpoint=dict(interval=max_iters))
 
 # the base pipelines at the demo's sizes
 train_pipeline = _base_.train_pipeline

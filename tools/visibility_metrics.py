@@ -50,8 +50,10 @@ from projects.spot_occ.models.layers.sparse_trilinear import (dense_index_grid, 
                                                               trilinear_corners)
 from projects.spot_occ.models.losses.point_sampling import gt_voxels_to_grid_points
 
-# tools/demo.sh's generator arguments for the nuScenes and SemanticKITTI layouts
-DEMO_DATA_ARGS = '--num-train 40 --num-val 4 --nuscenes-range-scale 0.5 --building-shell 1.0'
+# tools/demo.sh's generator arguments for each layout
+DEMO_DATA_ARGS = dict(
+    nuscenes='--num-train 40 --num-val 4 --nuscenes-range-scale 0.5 --building-shell 1.0',
+    kitti='--num-train 240 --num-val 4 --building-shell 1.0 --format kitti')
 REGIONS = ('all', 'camera_visible', 'camera_hidden')
 HEADLINE = ('SC_IoU', 'SSC_mIoU')
 
@@ -183,8 +185,8 @@ def main(argv=None) -> dict:
     parser.add_argument('--layout', choices=('nuscenes', 'kitti'), default='nuscenes')
     parser.add_argument(
         '--data-args',
-        default=DEMO_DATA_ARGS,
-        help=f'tools/make_demo_data.py arguments (default: "{DEMO_DATA_ARGS}")')
+        help='tools/make_demo_data.py arguments (default: make demo\'s for the layout: ' +
+        '; '.join(f'{k} "{v}"' for k, v in DEMO_DATA_ARGS.items()) + ')')
     parser.add_argument('--no-cameras', action='store_true', help='every image flat grey')
     parser.add_argument('--inspect', metavar='CLASS', help='where this class goes (see above)')
     parser.add_argument('--out', help='write the scores as JSON')
@@ -197,7 +199,7 @@ def main(argv=None) -> dict:
         head.test_cfg = dict(head.get('test_cfg') or {}, return_query_outputs=True)
     if args.no_cameras:
         flatten_test_images(cfg, args.config)
-    views = held_out_views(args.layout, args.data_args)
+    views = held_out_views(args.layout, args.data_args or DEMO_DATA_ARGS[args.layout])
     majority = majority_grid(gt_grids(cfg.train_dataloader.dataset), cfg.num_classes)
     metric_cfg = occupancy_metric_cfg(cfg.test_evaluator, args.config)
     meta = gt_dataset(cfg.test_dataloader.dataset).metainfo
