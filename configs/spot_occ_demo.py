@@ -1,7 +1,7 @@
 # Tiny CPU SPOT-Occ on the synthetic demo world in the nuScenes layout
 # (tools/make_demo_data.py --nuscenes-range-scale 0.5 --building-shell 1.0): 6 cameras at
-# 128x352 (features at stride 8) over +-25.6 m, GT 128x128x16 (0.4 m), LSS grid 64x64x8 (0.8 m, the paper's nuScenes
-# LSS voxel) = GT / 2. The model is the paper's at demo size
+# 128x352 (features at stride 8) over +-25.6 m, GT 128x128x16 (0.4 m), LSS grid 64x64x8
+# (0.8 m, the paper's nuScenes LSS voxel) = GT / 2. The model is the paper's at demo size
 # (configs/_base_/models/spot_occ_demo.py); `make demo` trains it on 2 CPU cores (README, Demo).
 _base_ = [
     './_base_/datasets/nus_occ.py', './_base_/models/spot_occ_demo.py',

@@ -102,15 +102,26 @@ def load_weights(load, checkpoint: str, config_path: str) -> None:
 
 
 def close_distributed() -> None:
-    """Destroy the process group a distributed run opened, before the interpreter exits.
+    """Destroy the process groups a distributed run opened, before the interpreter exits.
 
     Left to interpreter shutdown, gloo's worker threads can be destroyed while still joinable
     and the rank aborts ("terminate called without an active exception", exit -6) after a run
-    that finished: seen once in ``tools/dist_train.sh`` on 2 CPU ranks.
+    that finished: seen twice in ``tools/dist_train.sh`` on 2 CPU ranks, the second time with
+    ``destroy_process_group`` already called, because objects still held the groups (mmengine's
+    local group, and the DDP-wrapped model until the caller drops its runner). So the caller
+    drops its runner first (``del runner``); here the groups are destroyed, mmengine's reference
+    to its local group is cleared and the released objects are collected while the interpreter
+    is still whole.
     """
+    import gc
+
     import torch.distributed as dist
     if dist.is_available() and dist.is_initialized():
+        dist.barrier()  # no rank tears down while another still talks
         dist.destroy_process_group()
+        from mmengine.dist import utils as mmengine_dist
+        mmengine_dist._LOCAL_PROCESS_GROUP = None
+    gc.collect()
 
 
 def insert_after_step(pipeline: List[dict], *, after: str, step: dict, where: str) -> List[dict]:

@@ -201,8 +201,8 @@ def main(argv=None) -> dict:
         from mmengine.runner import load_checkpoint
         load_weights(
             lambda strict: load_checkpoint(
-                model, args.checkpoint, map_location=args.device, strict=strict),
-            args.checkpoint, args.config)
+                model, args.checkpoint, map_location=args.device, strict=strict), args.checkpoint,
+            args.config)
     dataset = DATASETS.build(split_dataset_cfg(cfg, args.split))
     if 'classes' not in dataset.metainfo:
         raise KeyError(f'coverage.py: {type(dataset).__name__} has no \'classes\' in its '

@@ -47,8 +47,9 @@ METRICS = ('pixels', 'bin_accuracy', 'within_1_bin', 'gt_bin_prob', 'median_abs_
 def depth_dataloader(cfg, config_path: str, split: str):
     """The ``split`` dataset of ``cfg`` through the test pipeline plus the train pipeline's
     ``LoadDepthFromPoints`` (after ``ImageAugmentation``), batch 1, in order."""
-    train_steps = [s for s in cfg.train_dataloader.dataset.pipeline
-                   if s['type'] == 'LoadDepthFromPoints']
+    train_steps = [
+        s for s in cfg.train_dataloader.dataset.pipeline if s['type'] == 'LoadDepthFromPoints'
+    ]
     if not train_steps:
         raise SystemExit(f'{config_path}: train_dataloader.dataset.pipeline has no '
                          f'LoadDepthFromPoints step, so the config trains no depth')
@@ -69,8 +70,7 @@ def depth_dataloader(cfg, config_path: str, split: str):
     return Runner.build_dataloader(loader)
 
 
-def patch_point_labels(samples, gt_depth: torch.Tensor, downsample: int,
-                       gt_range) -> torch.Tensor:
+def patch_point_labels(samples, gt_depth: torch.Tensor, downsample: int, gt_range) -> torch.Tensor:
     """(B, N, h, w) GT label where the nearest LiDAR point of each feature pixel's patch lies:
     the pixel of the patch holding the min-pooled depth, lifted at that depth with the sample's
     ``lidar2img`` / ``img_aug_matrix`` / ``bda_matrix``, falls in a GT voxel; where that voxel
@@ -178,8 +178,9 @@ def main(argv=None) -> dict:
     from mmdet3d.registry import MODELS
     from mmengine.runner import load_checkpoint
     model = MODELS.build(cfg.model)
-    load_weights(lambda strict: load_checkpoint(
-        model, args.checkpoint, map_location='cpu', strict=strict), args.checkpoint, args.config)
+    load_weights(
+        lambda strict: load_checkpoint(model, args.checkpoint, map_location='cpu', strict=strict),
+        args.checkpoint, args.config)
     model.eval()
     vt = model.view_transformer
     num_bins = vt.num_depth_bins
@@ -187,9 +188,11 @@ def main(argv=None) -> dict:
 
     # the pixel prior: per (camera, feature pixel) the most frequent GT bin of the train split
     keys = [
-        record['pixel'] * num_bins + record['bins']
-        for record in pixel_records(model, depth_dataloader(cfg, args.config, 'train'),
-                                    cfg.point_cloud_range, run_model=False)
+        record['pixel'] * num_bins + record['bins'] for record in pixel_records(
+            model,
+            depth_dataloader(cfg, args.config, 'train'),
+            cfg.point_cloud_range,
+            run_model=False)
     ]
     if not keys or not sum(k.numel() for k in keys):
         raise SystemExit(f'{args.config}: the train split has no pixel with LiDAR depth')
@@ -238,15 +241,15 @@ def main(argv=None) -> dict:
 def format_table(results: dict) -> str:
     """One row per pixel group: pixels, then per predictor bin accuracy / within one bin / GT
     bin probability / median error."""
-    head = f'{"pixels of":<22}{"count":>8}' + ''.join(
-        f'{name + " acc/+-1/p/err":>34}' for name in results)
+    head = f'{"pixels of":<22}{"count":>8}' + ''.join(f'{name + " acc/+-1/p/err":>34}'
+                                                      for name in results)
     lines = [head]
     for group, row in results['model'].items():
         cells = []
         for name in results:
             s = results[name][group]
-            cells.append('-' if s['bin_accuracy'] is None else
-                         f'{s["bin_accuracy"]:.1f}/{s["within_1_bin"]:.1f}/'
+            cells.append('-' if s['bin_accuracy'] is
+                         None else f'{s["bin_accuracy"]:.1f}/{s["within_1_bin"]:.1f}/'
                          f'{s["gt_bin_prob"]:.1f}/{s["median_abs_error_m"]:.2f}')
         lines.append(f'{group:<22}{row["pixels"]:>8}' + ''.join(f'{c:>34}' for c in cells))
     return '\n'.join(lines)

@@ -10,6 +10,7 @@ what the model gets from its cameras: every image is replaced by flat grey (``Fl
 right after ``LoadMultiViewImages``), so the scores are those of the scene prior it learnt.
 """
 import argparse
+import functools
 import os.path as osp
 
 from _launch import (add_common_args, close_distributed, flatten_test_images, load_weights,
@@ -44,8 +45,9 @@ def main(argv=None):
     if args.no_cameras:
         flatten_test_images(cfg, args.config)
     runner = Runner.from_cfg(cfg)
-    load_weights(lambda strict: runner.load_checkpoint(
-        args.checkpoint, map_location='cpu', strict=strict), args.checkpoint, args.config)
+    load_weights(
+        functools.partial(runner.load_checkpoint, args.checkpoint, map_location='cpu'),
+        args.checkpoint, args.config)
     if args.no_cameras:
         runner.logger.info(NO_CAMERAS_NOTE)
     metrics = runner.test()
@@ -54,6 +56,7 @@ def main(argv=None):
     if args.out and is_main_process():
         from projects.spot_occ.atomic_files import write_json
         write_json(args.out, {k: float(v) for k, v in metrics.items()})
+    del runner  # it holds the DDP model and with it the process group (close_distributed)
     close_distributed()
     return metrics
 

@@ -78,6 +78,7 @@ def main(argv=None):
 
     runner = Runner.from_cfg(cfg)
     runner.train()
+    del runner  # it holds the DDP model and with it the process group (close_distributed)
     close_distributed()
 
 

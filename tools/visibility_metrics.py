@@ -89,8 +89,9 @@ def predictions(cfg, checkpoint: str, config_path: str):
     from mmdet3d.registry import MODELS
     from mmengine.runner import Runner, load_checkpoint
     model = MODELS.build(cfg.model)
-    load_weights(lambda strict: load_checkpoint(
-        model, checkpoint, map_location='cpu', strict=strict), checkpoint, config_path)
+    load_weights(
+        lambda strict: load_checkpoint(model, checkpoint, map_location='cpu', strict=strict),
+        checkpoint, config_path)
     model.eval()
     loader = Runner.build_dataloader(cfg.test_dataloader)
     with torch.no_grad():

@@ -379,8 +379,8 @@ def _samples(args, cfg):
         model = MODELS.build(cfg.model).to(args.device).eval()
         load_weights(
             lambda strict: load_checkpoint(
-                model, args.checkpoint, map_location=args.device, strict=strict),
-            args.checkpoint, args.config)
+                model, args.checkpoint, map_location=args.device, strict=strict), args.checkpoint,
+            args.config)
     for idx in range(min(args.num_samples, len(dataset))):
         item = dataset[idx]
         data_sample = item['data_samples']

@@ -57,8 +57,8 @@ datasets = dict(
             ['--img-size', '64', '192', '--nuscenes-range-scale', '0.5', '--format', 'nuscenes']),
         # image features at stride 16, as when the grid's figures were measured (the demo config
         # has since taken stride 8): pinned so that they reproduce
-        options=_resize('data/ablation_nuscenes/nuscenes', (64, 192),
-                        'data/ablation_nuscenes/nuscenes/nuScenes-Occupancy') +
+        options=_resize('data/ablation_nuscenes/nuscenes',
+                        (64, 192), 'data/ablation_nuscenes/nuscenes/nuScenes-Occupancy') +
         ['model.view_transformer.downsample=16', 'model.img_neck.upsample_strides=[0.25,0.5,1,2]']))
 
 _head = 'model.occ_head.'

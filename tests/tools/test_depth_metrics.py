@@ -10,7 +10,9 @@ import pytest
 import torch
 
 from tests.conftest import REPO_ROOT
-from tests.tools.test_visibility_metrics import DEMO_CONFIG, checkpoint, tiny_test_options  # noqa: F401,E501
+from tests.tools.test_visibility_metrics import DEMO_CONFIG, tiny_test_options
+
+from tests.tools.test_visibility_metrics import checkpoint  # noqa: F401 (a fixture) isort: skip
 
 sys.path.append(osp.join(REPO_ROOT, 'tools'))  # the tools import their siblings by name
 import depth_metrics  # noqa: E402

@@ -11,7 +11,9 @@ from mmengine.runner import load_checkpoint
 from torch import nn
 
 from tests.conftest import REPO_ROOT
-from tests.tools.test_visibility_metrics import DEMO_CONFIG, checkpoint, tiny_test_options  # noqa: F401,E501
+from tests.tools.test_visibility_metrics import DEMO_CONFIG, tiny_test_options
+
+from tests.tools.test_visibility_metrics import checkpoint  # noqa: F401 (a fixture) isort: skip
 
 sys.path.append(osp.join(REPO_ROOT, 'tools'))  # appended: tools/test.py must not shadow `test`
 import _launch  # noqa: E402
@@ -31,16 +33,20 @@ def test_load_weights_refuses_another_model(tmp_path):
     assert torch.equal(same[0].weight, source[0].weight)
 
     wider = nn.Sequential(nn.Linear(3, 5), nn.Linear(5, 2))
-    with pytest.raises(SystemExit, match=r'(?s)small\.pth: its weights do not fit the model of '
-                       r'cfg\.py.*size mismatch for 0\.weight'):
+    with pytest.raises(
+            SystemExit,
+            match=r'(?s)small\.pth: its weights do not fit the model of '
+            r'cfg\.py.*size mismatch for 0\.weight'):
         _launch.load_weights(_load(wider, path), path, 'cfg.py')
     longer = nn.Sequential(nn.Linear(3, 4), nn.Linear(4, 2), nn.Linear(2, 2))
     with pytest.raises(SystemExit, match=r'(?s)missing keys in source state_dict: 2\.weight'):
         _launch.load_weights(_load(longer, path), path, 'cfg.py')
 
 
-def test_test_tool_refuses_a_checkpoint_of_other_neck_strides(tiny_demo_root, checkpoint,  # noqa: F811,E501
-                                                              tmp_path):
+def test_test_tool_refuses_a_checkpoint_of_other_neck_strides(
+        tiny_demo_root,
+        checkpoint,  # noqa: F811,E501
+        tmp_path):
     spec = importlib.util.spec_from_file_location('test_tool',
                                                   osp.join(REPO_ROOT, 'tools', 'test.py'))
     tool = importlib.util.module_from_spec(spec)
@@ -48,6 +54,8 @@ def test_test_tool_refuses_a_checkpoint_of_other_neck_strides(tiny_demo_root, ch
     options = tiny_test_options(tiny_demo_root) + [
         'model.view_transformer.downsample=16', 'model.img_neck.upsample_strides=[0.25,0.5,1,2]'
     ]  # the checkpoint's are the demo config's: stride 8
-    with pytest.raises(SystemExit, match=r'(?s)random\.pth: its weights do not fit the model of '
-                       r'.*spot_occ_demo\.py.*size mismatch for img_neck'):
+    with pytest.raises(
+            SystemExit,
+            match=r'(?s)random\.pth: its weights do not fit the model of '
+            r'.*spot_occ_demo\.py.*size mismatch for img_neck'):
         tool.main([DEMO_CONFIG, checkpoint, '--work-dir', str(tmp_path), *options])

@@ -235,8 +235,7 @@ def depth_loss(gt_depth: torch.Tensor, depth_probs: torch.Tensor, depth_min: flo
         torch.Tensor: scalar loss.
     """
     num_bins = depth_probs.shape[2]
-    bins, valid = depth_bin_targets(gt_depth, depth_probs.shape, depth_min, depth_step,
-                                    downsample)
+    bins, valid = depth_bin_targets(gt_depth, depth_probs.shape, depth_min, depth_step, downsample)
     probs = depth_probs.permute(0, 1, 3, 4, 2)[valid].float()  # (M, D)
     target = F.one_hot(bins[valid], num_bins).to(probs.dtype)  # (M, D)
     with torch.autocast(probs.device.type, enabled=False):
