@@ -1,6 +1,7 @@
 """What the tools share: repo-root import path, argument helpers, the per-machine adjustments
 of the distributed backend (explicit and logged, never silent) and pipeline edits."""
 import argparse
+import functools
 import os
 import os.path as osp
 import sys
@@ -99,6 +100,15 @@ def load_weights(load, checkpoint: str, config_path: str) -> None:
     except RuntimeError as error:
         raise SystemExit(f'{checkpoint}: its weights do not fit the model of {config_path} (was '
                          f'it trained with other --cfg-options?): {error}') from None
+
+
+def load_model_weights(model, checkpoint: str, config_path: str, map_location='cpu') -> None:
+    """``checkpoint``'s weights into ``model`` (built from ``config_path``), strictly
+    (:func:`load_weights`)."""
+    from mmengine.runner import load_checkpoint
+    load_weights(
+        functools.partial(load_checkpoint, model, checkpoint, map_location=map_location),
+        checkpoint, config_path)
 
 
 def close_distributed() -> None:

@@ -32,7 +32,7 @@ from typing import Dict, Iterator, List, Sequence, Tuple
 
 import numpy as np
 import torch
-from _launch import load_config, load_weights  # (also puts the repo root on sys.path)
+from _launch import load_config, load_model_weights  # (also puts the repo root on sys.path)
 from class_frequencies import with_progress
 from mmengine.config import Config, DictAction
 
@@ -198,11 +198,7 @@ def main(argv=None) -> dict:
     cfg = load_config(args.config, args.cfg_options)
     model = MODELS.build(cfg.model).to(args.device).eval()
     if args.checkpoint:
-        from mmengine.runner import load_checkpoint
-        load_weights(
-            lambda strict: load_checkpoint(
-                model, args.checkpoint, map_location=args.device, strict=strict), args.checkpoint,
-            args.config)
+        load_model_weights(model, args.checkpoint, args.config, args.device)
     dataset = DATASETS.build(split_dataset_cfg(cfg, args.split))
     if 'classes' not in dataset.metainfo:
         raise KeyError(f'coverage.py: {type(dataset).__name__} has no \'classes\' in its '

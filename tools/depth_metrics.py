@@ -35,7 +35,7 @@ from typing import Dict, Iterator
 
 import numpy as np
 import torch
-from _launch import flatten_test_images, insert_after_step, load_config, load_weights
+from _launch import flatten_test_images, insert_after_step, load_config, load_model_weights
 from mmengine.config import DictAction
 
 from projects.spot_occ.datasets.class_names import IGNORE_INDEX
@@ -176,11 +176,8 @@ def main(argv=None) -> dict:
     if args.no_cameras:
         flatten_test_images(cfg, args.config)
     from mmdet3d.registry import MODELS
-    from mmengine.runner import load_checkpoint
     model = MODELS.build(cfg.model)
-    load_weights(
-        lambda strict: load_checkpoint(model, args.checkpoint, map_location='cpu', strict=strict),
-        args.checkpoint, args.config)
+    load_model_weights(model, args.checkpoint, args.config)
     model.eval()
     vt = model.view_transformer
     num_bins = vt.num_depth_bins

@@ -36,7 +36,7 @@ from typing import Dict, List
 
 import numpy as np
 import torch
-from _launch import flatten_test_images, load_config, load_weights  # (repo root on sys.path)
+from _launch import flatten_test_images, load_config, load_model_weights  # (puts repo root on path)
 from make_demo_data import generate
 from make_demo_data import parse_args as data_parse_args
 from make_demo_data import train_labels
@@ -87,11 +87,9 @@ def masked_gt(gt: np.ndarray, keep: np.ndarray) -> np.ndarray:
 def predictions(cfg, checkpoint: str, config_path: str):
     """Yield (pred_occ, gt_occ, data sample) of every test sample, uint8 (X, Y, Z) numpy."""
     from mmdet3d.registry import MODELS
-    from mmengine.runner import Runner, load_checkpoint
+    from mmengine.runner import Runner
     model = MODELS.build(cfg.model)
-    load_weights(
-        lambda strict: load_checkpoint(model, checkpoint, map_location='cpu', strict=strict),
-        checkpoint, config_path)
+    load_model_weights(model, checkpoint, config_path)
     model.eval()
     loader = Runner.build_dataloader(cfg.test_dataloader)
     with torch.no_grad():

@@ -374,13 +374,9 @@ def _samples(args, cfg):
                        'its metainfo')
     model = None
     if args.checkpoint:
-        from _launch import load_weights
-        from mmengine.runner import load_checkpoint
+        from _launch import load_model_weights
         model = MODELS.build(cfg.model).to(args.device).eval()
-        load_weights(
-            lambda strict: load_checkpoint(
-                model, args.checkpoint, map_location=args.device, strict=strict), args.checkpoint,
-            args.config)
+        load_model_weights(model, args.checkpoint, args.config, args.device)
     for idx in range(min(args.num_samples, len(dataset))):
         item = dataset[idx]
         data_sample = item['data_samples']
