@@ -2,7 +2,8 @@
 # (tools/make_demo_data.py --format occ3d --occ3d-range-scale 0.5 --grid 100 100 16
 # --building-shell 1.0): drives of 4 frames, 6 cameras at 128x352, GT 100x100x16 over +-20 m of
 # the ego frame (Occ3D's 0.4 m voxels), 18 classes (train ids), LSS grid 50x50x8 (0.8 m, the
-# paper's nuScenes LSS voxel) = GT / 2, trained with the camera mask (train_mask='camera').
+# paper's nuScenes LSS voxel) = GT / 2, image features at stride 8, trained with the camera
+# mask (train_mask='camera').
 # The model is the paper's at demo size (configs/_base_/models/spot_occ_demo.py);
 # `make demo DATASET=occ3d` trains it on 2 CPU cores.
 _base_ = [
@@ -32,8 +33,14 @@ class_weight = [
     1.9131, 1.3959, 1.3989, 1.5064, 1.6693, 1.9791, 0.1
 ]
 
+# image features at stride 8, as the nuScenes demo (configs/spot_occ_demo.py): at stride 16 the
+# demo's half-size images give 8x22 rays per camera (README, Demo: camera-mask mIoU 26.65 at
+# stride 16, 31.68 at stride 8)
+image_downsample = 8
 model = dict(
+    img_neck=dict(upsample_strides=[0.5, 1, 2, 4]),
     view_transformer=dict(
+        downsample=image_downsample,
         image_size=input_size,
         depth_bins=depth_bins,
         point_cloud_range=point_cloud_range,

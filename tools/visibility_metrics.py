@@ -22,12 +22,21 @@ voxels the mean score of every class, ``sum_q p_qc sigmoid(up(mask_q))``, the qu
 output stage takes the argmax of (from the head's ``test_cfg.return_query_outputs``), and the
 share where the mask of the query most sure of the class is above 1/2.
 
+Every run also breaks the SC IoU of the model and of the majority predictor into its errors
+(``OccupancyErrors``, over the valid voxels): precision and recall, the false positives
+(predicted occupied, GT empty) by predicted class, by z index, by camera visibility and by
+Euclidean distance to the nearest GT-occupied voxel (<= 1.5, <= 2.5, more voxels: a blurred
+surface or a phantom),
+with the SC IoU the predictor would have without each class's false positives, and the false
+negatives by GT class and z index.
+
 ``--out`` writes ``{"visible_share": {class: share of its GT voxels seen, null if none},
 "model" and "majority": {"all" | "camera_visible" | "camera_hidden": the keys of
 tools/test.py's metrics.json}}`` and, with ``--inspect``, ``"inspect": {"class",
 "visible_predicted_as" and "hidden_predicted_as" ({predicted class: voxels}), "gt_z" and
 "pred_z" (voxels per z index), "pred_near_gt", "mean_scores" ({class: mean score at its GT
-voxels}), "owner_mask_above_half"}`` (atomically).
+voxels}), "owner_mask_above_half"}`` and ``"sc_errors": {"model" | "majority":
+OccupancyErrors.result()}`` (atomically).
 """
 import argparse
 import json
@@ -157,6 +166,91 @@ class ClassInspector:
             owner_mask_above_half=self.owner_above / self.gt_voxels if self.gt_voxels else None)
 
 
+class OccupancyErrors:
+    """Where a predictor's SC IoU is lost, over the valid voxels of every sample added."""
+
+    # Euclidean voxels to the nearest GT-occupied voxel: a face or edge neighbour, within 2, more
+    DISTANCE_BANDS = ('<=1.5', '<=2.5', '>2.5')
+
+    def __init__(self, names, depth: int) -> None:
+        self.names, size = list(names), len(names)
+        self.tp = 0
+        self.fp_class, self.fn_class = np.zeros(size, np.int64), np.zeros(size, np.int64)
+        self.fp_z, self.fn_z = np.zeros(depth, np.int64), np.zeros(depth, np.int64)
+        self.fp_distance = np.zeros(len(self.DISTANCE_BANDS), np.int64)
+        self.fp_seen = 0
+
+    def add(self, pred: np.ndarray, gt: np.ndarray, seen: np.ndarray) -> None:
+        size, depth = len(self.names), gt.shape[2]
+        valid = gt != IGNORE_INDEX
+        occupied, predicted = valid & (gt > 0), valid & (pred > 0)
+        false_pos, false_neg = predicted & ~occupied, occupied & ~predicted
+        self.tp += int((predicted & occupied).sum())
+        self.fp_class += np.bincount(pred[false_pos], minlength=size)[:size]
+        self.fn_class += np.bincount(gt[false_neg], minlength=size)[:size]
+        self.fp_z += np.bincount(np.nonzero(false_pos)[2], minlength=depth)
+        self.fn_z += np.bincount(np.nonzero(false_neg)[2], minlength=depth)
+        self.fp_seen += int((false_pos & seen).sum())
+        if occupied.any():
+            distance = ndimage.distance_transform_edt(~occupied)[false_pos]
+            bands = np.digitize(distance, [1.5, 2.5], right=True)
+        else:
+            bands = np.full(int(false_pos.sum()), len(self.DISTANCE_BANDS) - 1)
+        self.fp_distance += np.bincount(bands, minlength=len(self.DISTANCE_BANDS))
+
+    def result(self) -> dict:
+        fp, fn = int(self.fp_class.sum()), int(self.fn_class.sum())
+
+        def iou(false_pos: int) -> float:
+            union = self.tp + false_pos + fn
+            return 100.0 * self.tp / union if union else 0.0
+
+        return dict(
+            true_positives=self.tp,
+            false_positives=fp,
+            false_negatives=fn,
+            SC_IoU=iou(fp),
+            precision=100.0 * self.tp / (self.tp + fp) if self.tp + fp else 0.0,
+            recall=100.0 * self.tp / (self.tp + fn) if self.tp + fn else 0.0,
+            fp_by_class={
+                self.names[c]: int(n)
+                for c, n in enumerate(self.fp_class) if n
+            },
+            SC_IoU_without_fp_of={
+                self.names[c]: iou(fp - int(n))
+                for c, n in enumerate(self.fp_class) if n
+            },
+            fp_by_z=self.fp_z.tolist(),
+            fp_by_distance=dict(zip(self.DISTANCE_BANDS, self.fp_distance.tolist())),
+            fp_camera_visible=self.fp_seen,
+            fn_by_class={
+                self.names[c]: int(n)
+                for c, n in enumerate(self.fn_class) if n
+            },
+            fn_by_z=self.fn_z.tolist())
+
+
+def format_errors(errors: Dict[str, dict]) -> str:
+    lines = []
+    for predictor, err in errors.items():
+        fp = err['false_positives']
+        costly = sorted(err['fp_by_class'], key=err['fp_by_class'].get, reverse=True)[:5]
+        bands = err['fp_by_distance']
+        lines += [
+            f'{predictor}: SC IoU {err["SC_IoU"]:.2f} = precision {err["precision"]:.2f} / recall '
+            f'{err["recall"]:.2f}; {fp} false positives, {err["false_negatives"]} false negatives',
+            '  false positives by predicted class (SC IoU without them): ' +
+            ', '.join(f'{name} {err["fp_by_class"][name]} '
+                      f'({err["SC_IoU_without_fp_of"][name]:.2f})' for name in costly),
+            '  false positives at <= 1.5 / <= 2.5 / more voxels from GT: ' +
+            ' / '.join(str(bands[b]) for b in OccupancyErrors.DISTANCE_BANDS) +
+            f'; camera-visible {err["fp_camera_visible"]}',
+            '  false positives by z: ' + ' '.join(map(str, err['fp_by_z'])),
+            '  false negatives by z: ' + ' '.join(map(str, err['fn_by_z'])),
+        ]
+    return '\n'.join(lines)
+
+
 def visible_share(seen_counts: np.ndarray, counts: np.ndarray, names) -> Dict[str, float]:
     return {
         name: (float(seen_counts[c] / counts[c]) if counts[c] else None)
@@ -217,6 +311,7 @@ def main(argv=None) -> dict:
             list(meta['classes']).index(args.inspect), meta['classes'],
             cfg.model.occ_head.upsample_factor)
     counts, seen_counts = np.zeros(num_classes, np.int64), np.zeros(num_classes, np.int64)
+    errors = None
     for pred, gt, sample in predictions(cfg, args.checkpoint, args.config):
         seen = match_view(gt, views, sample.metainfo.get('sample_idx'))
         valid = gt != IGNORE_INDEX
@@ -224,6 +319,13 @@ def main(argv=None) -> dict:
         seen_counts += np.bincount(gt[valid & seen], minlength=num_classes)[:num_classes]
         if inspector is not None:
             inspector.add(pred, gt, seen, sample)
+        if errors is None:
+            errors = {
+                p: OccupancyErrors(meta['classes'], gt.shape[2])
+                for p in ('model', 'majority')
+            }
+        errors['model'].add(pred, gt, seen)
+        errors['majority'].add(majority, gt, seen)
         region_gt = dict(
             all=gt, camera_visible=masked_gt(gt, seen), camera_hidden=masked_gt(gt, ~seen))
         for (predictor, region), metric in metrics.items():
@@ -235,7 +337,9 @@ def main(argv=None) -> dict:
         results[predictor][region] = metric_scores(metric)
     shares = visible_share(seen_counts, counts, meta['classes'])
     results['visible_share'] = shares
+    results['sc_errors'] = {p: e.result() for p, e in errors.items()}
     print(format_report(results, shares))
+    print(format_errors(results['sc_errors']))
     if inspector is not None:
         results['inspect'] = dict(inspector.result(), **{'class': args.inspect})
         print(f'--inspect {args.inspect}: ' + json.dumps(results['inspect']))

@@ -12,7 +12,7 @@ from projects.spot_occ.datasets.io import load_v2_info_cameras  # noqa: E402
 from projects.spot_occ.models.view_transformers import LSSViewTransformer  # noqa: E402
 from projects.spot_occ.models.view_transformers.lss_functional import (  # noqa: E402
     camera_params_vector, depth_bin_centres, depth_loss, downsample_depth, frustum_points,
-    frustum_to_lidar, voxel_pooling)
+    frustum_to_lidar, lift_splat, voxel_pooling)
 from tests.conftest import REAL_SAMPLES  # noqa: E402
 
 NUS_DIR = osp.join(REAL_SAMPLES, 'nuscenes')
@@ -129,6 +129,30 @@ def test_voxel_pooling_drops_points_outside_and_keeps_only_active():
     voxels = voxel_pooling(points, torch.ones(1, 4, 2), [0., 0., 0., 2., 2., 2.], (2, 2, 2))
     assert voxels.coords.tolist() == [[0, 0, 0, 0]]
     assert voxels.feats.tolist() == [[2., 2.]]
+
+
+def test_lift_splat_is_voxel_pooling_of_the_frustum_features():
+    """The fused lift and splat gives the einsum frustum's pooled voxels bit for bit, and the
+    same gradients, with about 30% of the points outside the grid."""
+    torch.manual_seed(0)
+    batch, cams, bins, feat_h, feat_w, channels = 2, 3, 4, 2, 5, 6
+    pc_range, grid = [-2., -2., -1., 2., 2., 1.], (4, 4, 2)
+    points = torch.rand(batch, cams * bins * feat_h * feat_w, 3) * 6 - 3
+    depth = torch.rand(batch * cams, bins, feat_h, feat_w).softmax(1).requires_grad_()
+    context = torch.randn(batch * cams, channels, feat_h, feat_w, requires_grad=True)
+    fused = lift_splat(depth, context, points, pc_range, grid)
+    frustum = torch.einsum('mdhw,mchw->mdhwc', depth, context).reshape(batch, -1, channels)
+    pooled = voxel_pooling(points, frustum, pc_range, grid)
+    assert torch.equal(fused.coords, pooled.coords) and torch.equal(fused.feats, pooled.feats)
+    assert fused.spatial_shape == grid and fused.batch_size == batch
+    weights = torch.randn_like(fused.feats)
+    fused_grads = torch.autograd.grad((fused.feats * weights).sum(), (depth, context))
+    pooled_grads = torch.autograd.grad((pooled.feats * weights).sum(), (depth, context))
+    for got, expected in zip(fused_grads, pooled_grads):
+        torch.testing.assert_close(got, expected)
+    assert (fused_grads[0] == 0).any(), 'points outside the grid get no gradient'
+    with pytest.raises(ValueError, match='not one frustum'):
+        lift_splat(depth, context, points[:, 1:], pc_range, grid)
 
 
 def test_downsample_depth_is_min_over_nonzero():

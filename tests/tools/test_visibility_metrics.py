@@ -9,10 +9,12 @@ import json
 import os.path as osp
 import sys
 
+import numpy as np
 import pytest
 import torch
 from mmengine.config import DictAction
 
+from projects.spot_occ.datasets.class_names import IGNORE_INDEX
 from tests.conftest import REPO_ROOT
 from tests.tools.test_overfit import tiny_train_options
 
@@ -89,6 +91,12 @@ def test_regions_split_the_scores(tiny_demo_root, checkpoint, tmp_path):
     scores = inspected['mean_scores']
     assert set(scores) == set(shares) | {'empty'} and all(v >= 0 for v in scores.values())
     assert 0.0 <= inspected['owner_mask_above_half'] <= 1.0
+    for predictor in ('model', 'majority'):  # the error breakdown adds up to the metric's SC IoU
+        errors = result['sc_errors'][predictor]
+        assert errors['SC_IoU'] == pytest.approx(result[predictor]['all']['SC_IoU'], abs=1e-4)
+        assert sum(errors['fp_by_class'].values()) == errors['false_positives'] == sum(
+            errors['fp_by_distance'].values()) == sum(errors['fp_by_z'])
+    assert 'false positives by predicted class' in stdout
 
 
 def test_other_generator_arguments_are_an_error(tiny_demo_root, checkpoint):
@@ -97,3 +105,33 @@ def test_other_generator_arguments_are_an_error(tiny_demo_root, checkpoint):
             DEMO_CONFIG, checkpoint, '--data-args', TINY_DATA_ARGS + ' --seed 7',
             *tiny_test_options(tiny_demo_root)
         ])
+
+
+def test_occupancy_errors_count_and_place_every_error():
+    names = ('empty', 'car', 'road')
+    gt = np.zeros((6, 6, 3), np.uint8)
+    gt[0, :, 0] = 2  # a road row
+    gt[3, 3, 1] = 1  # a car voxel
+    gt[5, 5, 2] = IGNORE_INDEX  # never counted
+    pred = gt.copy()
+    pred[5, 5, 2] = 1  # on an ignored voxel: no error
+    pred[0, 0, 0] = 0  # a missed road voxel
+    pred[1, 2, 0] = 2  # a face neighbour of the road: distance 1
+    pred[1, 2, 1] = 2  # an edge neighbour: sqrt 2
+    pred[5, 0, 2] = 1  # a phantom car far from every GT voxel
+    seen = np.zeros(gt.shape, bool)
+    seen[1, 2, :] = True
+    errors = visibility_metrics.OccupancyErrors(names, depth=3)
+    errors.add(pred, gt, seen)
+    result = errors.result()
+    assert (result['true_positives'], result['false_positives'],
+            result['false_negatives']) == (6, 3, 1)
+    assert result['SC_IoU'] == pytest.approx(60.0)
+    assert result['precision'] == pytest.approx(100 * 6 / 9)
+    assert result['recall'] == pytest.approx(100 * 6 / 7)
+    assert result['fp_by_class'] == dict(car=1, road=2)
+    assert result['SC_IoU_without_fp_of'] == dict(
+        car=pytest.approx(600 / 9), road=pytest.approx(75.0))
+    assert result['fp_by_z'] == [1, 1, 1] and result['fn_by_z'] == [1, 0, 0]
+    assert result['fp_by_distance'] == {'<=1.5': 2, '<=2.5': 0, '>2.5': 1}
+    assert result['fp_camera_visible'] == 2 and result['fn_by_class'] == dict(road=1)

@@ -7,14 +7,13 @@ C context channels, (H, W) augmented image size, (h, w) image feature size, V ac
 from typing import Dict, Sequence, Tuple
 
 import torch
-from einops import rearrange
 from mmdet3d.registry import MODELS
 from mmengine.model import BaseModule
 
 from ..utils.sparse_voxels import SparseVoxels
 from .camera_aware_depth_net import CameraAwareDepthNet
 from .lss_functional import (camera_params_vector, depth_bin_centres, depth_loss, frustum_points,
-                             frustum_to_lidar, voxel_pooling)
+                             frustum_to_lidar, lift_splat)
 
 # the per-camera (B, N, 4, 4) matrices the detector stacks from the data samples' metainfo
 CAMERA_KEYS = ('cam2img', 'cam2lidar', 'img_aug_matrix')
@@ -101,12 +100,11 @@ class LSSViewTransformer(BaseModule):
         depth_logits, context = self.depth_net(img_feats.flatten(0, 1),
                                                params.flatten(0, 1))  # (M, D, h, w), (M, C, h, w)
         depth_probs = depth_logits.softmax(dim=1)
-        lifted = torch.einsum('mdhw,mchw->mdhwc', depth_probs, context)  # (M, D, h, w, C)
-        lifted = rearrange(lifted, '(b n) d h w c -> b (n d h w) c', b=batch_size)
         points = frustum_to_lidar(self.frustum, cameras['cam2img'], cameras['cam2lidar'],
                                   cameras['img_aug_matrix'], cameras['bda_matrix'])
         points = points.flatten(1, 4)  # (B, N*D*h*w, 3)
-        voxels = voxel_pooling(points, lifted, self.point_cloud_range, self.grid_size)
+        # the frustum features depth x context summed into their voxels, never materialised
+        voxels = lift_splat(depth_probs, context, points, self.point_cloud_range, self.grid_size)
         depth_probs = depth_probs.view(batch_size, num_cams, *depth_probs.shape[1:])
         return voxels, depth_probs
 
