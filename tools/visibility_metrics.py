@@ -2,8 +2,8 @@
 cannot: whether a class is hard for the model or hidden from every camera.
 
     python tools/visibility_metrics.py CONFIG CHECKPOINT [--layout nuscenes|kitti] \
-        [--data-args "ARGS OF tools/make_demo_data.py"] [--no-cameras] [--out f.json] \
-        [--cfg-options key=value ...]
+        [--data-args "ARGS OF tools/make_demo_data.py"] [--no-cameras] [--oracle-depth] \
+        [--out f.json] [--cfg-options key=value ...]
 
 The synthetic world knows which voxels the cameras see: ``SyntheticScene.seen_camera``, every
 voxel a pixel's ray enters up to and including the first solid one. The tool regenerates the
@@ -25,10 +25,15 @@ share where the mask of the query most sure of the class is above 1/2.
 Every run also breaks the SC IoU of the model and of the majority predictor into its errors
 (``OccupancyErrors``, over the valid voxels): precision and recall, the false positives
 (predicted occupied, GT empty) by predicted class, by z index, by camera visibility and by
-Euclidean distance to the nearest GT-occupied voxel (<= 1.5, <= 2.5, more voxels: a blurred
-surface or a phantom),
-with the SC IoU the predictor would have without each class's false positives, and the false
-negatives by GT class and z index.
+Euclidean distance to the nearest valid GT-occupied voxel (<= 1.5, <= 2.5, more voxels: a
+blurred surface or a phantom; per predicted class too), with the SC IoU the predictor would
+have without each class's false positives, and the false negatives by GT class and z index.
+
+``--oracle-depth`` runs the checkpoint with the GT depth in place of its depth net's: at every
+feature pixel whose patch has LiDAR depth the distribution is one-hot on the bin the depth loss
+trains (``lss_functional.depth_bin_targets``, the test images with the train pipeline's
+``LoadDepthFromPoints``); the other pixels keep the model's. It shows what the rest of the
+model makes of exact depth: whether a score is lost to the depth net.
 
 ``--out`` writes ``{"visible_share": {class: share of its GT voxels seen, null if none},
 "model" and "majority": {"all" | "camera_visible" | "camera_hidden": the keys of
@@ -41,11 +46,12 @@ OccupancyErrors.result()}`` (atomically).
 import argparse
 import json
 import shlex
-from typing import Dict, List
+from typing import Dict, List, Optional
 
 import numpy as np
 import torch
 from _launch import flatten_test_images, load_config, load_model_weights  # (puts repo root on path)
+from depth_metrics import depth_dataloader
 from make_demo_data import generate
 from make_demo_data import parse_args as data_parse_args
 from make_demo_data import train_labels
@@ -58,6 +64,7 @@ from projects.spot_occ.datasets.class_statistics import gt_dataset, gt_grids, ma
 from projects.spot_occ.models.layers.sparse_trilinear import (dense_index_grid, interpolate_sparse,
                                                               trilinear_corners)
 from projects.spot_occ.models.losses.point_sampling import gt_voxels_to_grid_points
+from projects.spot_occ.models.view_transformers.lss_functional import depth_bin_targets
 
 # tools/demo.sh's generator arguments for each layout
 DEMO_DATA_ARGS = dict(
@@ -93,16 +100,48 @@ def masked_gt(gt: np.ndarray, keep: np.ndarray) -> np.ndarray:
     return np.where(keep, gt, IGNORE_INDEX).astype(np.uint8)
 
 
-def predictions(cfg, checkpoint: str, config_path: str):
-    """Yield (pred_occ, gt_occ, data sample) of every test sample, uint8 (X, Y, Z) numpy."""
+class OracleDepth:
+    """``--oracle-depth``: the depth net's logits replaced, at every feature pixel with LiDAR
+    depth, by a one-hot distribution on the GT bin of the batch given to :meth:`set_batch`."""
+
+    def __init__(self, model) -> None:
+        self.transformer = model.view_transformer
+        self.gt_depth, self.pixels, self.replaced = None, 0, 0
+        self.handle = self.transformer.depth_net.register_forward_hook(self._replace)
+
+    def set_batch(self, data_samples) -> None:
+        self.gt_depth = torch.stack([sample.gt_depth for sample in data_samples])
+
+    def _replace(self, module, args, output):
+        logits, context = output  # (M, D, h, w), (M, C, h, w)
+        images, num_bins, feat_h, feat_w = logits.shape
+        shape = (*self.gt_depth.shape[:2], num_bins, feat_h, feat_w)
+        vt = self.transformer
+        bins, valid = depth_bin_targets(
+            self.gt_depth.to(logits.device), shape, vt.depth_min, vt.depth_step, vt.downsample)
+        bins, valid = bins.view(images, 1, feat_h, feat_w), valid.view(images, 1, feat_h, feat_w)
+        one_hot = torch.arange(num_bins, device=logits.device)[None, :, None, None] == bins
+        oracle = torch.where(one_hot, 0.0, -1e4).to(logits.dtype)  # softmax: exactly one-hot
+        self.pixels += valid.numel()
+        self.replaced += int(valid.sum())
+        return torch.where(valid, oracle, logits), context
+
+
+def test_model(cfg, checkpoint: str, config_path: str):
+    """The config's model with the checkpoint's weights (strict), in eval mode."""
     from mmdet3d.registry import MODELS
-    from mmengine.runner import Runner
     model = MODELS.build(cfg.model)
     load_model_weights(model, checkpoint, config_path)
-    model.eval()
-    loader = Runner.build_dataloader(cfg.test_dataloader)
+    return model.eval()
+
+
+def predictions(model, loader, oracle: Optional[OracleDepth] = None):
+    """Yield (pred_occ, gt_occ, data sample) of every test sample, uint8 (X, Y, Z) numpy; with
+    ``oracle`` the model sees each batch's GT depth."""
     with torch.no_grad():
         for batch in loader:
+            if oracle is not None:
+                oracle.set_batch(batch['data_samples'])
             for sample in model.test_step(batch):
                 yield (np.asarray(sample.pred_occ.cpu(),
                                   np.uint8), np.asarray(sample.gt_occ.cpu(), np.uint8), sample)
@@ -177,7 +216,7 @@ class OccupancyErrors:
         self.tp = 0
         self.fp_class, self.fn_class = np.zeros(size, np.int64), np.zeros(size, np.int64)
         self.fp_z, self.fn_z = np.zeros(depth, np.int64), np.zeros(depth, np.int64)
-        self.fp_distance = np.zeros(len(self.DISTANCE_BANDS), np.int64)
+        self.fp_distance = np.zeros((size, len(self.DISTANCE_BANDS)), np.int64)  # class x band
         self.fp_seen = 0
 
     def add(self, pred: np.ndarray, gt: np.ndarray, seen: np.ndarray) -> None:
@@ -196,7 +235,10 @@ class OccupancyErrors:
             bands = np.digitize(distance, [1.5, 2.5], right=True)
         else:
             bands = np.full(int(false_pos.sum()), len(self.DISTANCE_BANDS) - 1)
-        self.fp_distance += np.bincount(bands, minlength=len(self.DISTANCE_BANDS))
+        num_bands = len(self.DISTANCE_BANDS)
+        self.fp_distance += np.bincount(
+            pred[false_pos].astype(np.int64) * num_bands + bands,
+            minlength=size * num_bands)[:size * num_bands].reshape(size, num_bands)
 
     def result(self) -> dict:
         fp, fn = int(self.fp_class.sum()), int(self.fn_class.sum())
@@ -221,7 +263,12 @@ class OccupancyErrors:
                 for c, n in enumerate(self.fp_class) if n
             },
             fp_by_z=self.fp_z.tolist(),
-            fp_by_distance=dict(zip(self.DISTANCE_BANDS, self.fp_distance.tolist())),
+            fp_by_distance=dict(zip(self.DISTANCE_BANDS,
+                                    self.fp_distance.sum(0).tolist())),
+            fp_by_class_distance={
+                self.names[c]: dict(zip(self.DISTANCE_BANDS, bands.tolist()))
+                for c, bands in enumerate(self.fp_distance) if bands.any()
+            },
             fp_camera_visible=self.fp_seen,
             fn_by_class={
                 self.names[c]: int(n)
@@ -239,9 +286,11 @@ def format_errors(errors: Dict[str, dict]) -> str:
         lines += [
             f'{predictor}: SC IoU {err["SC_IoU"]:.2f} = precision {err["precision"]:.2f} / recall '
             f'{err["recall"]:.2f}; {fp} false positives, {err["false_negatives"]} false negatives',
-            '  false positives by predicted class (SC IoU without them): ' +
-            ', '.join(f'{name} {err["fp_by_class"][name]} '
-                      f'({err["SC_IoU_without_fp_of"][name]:.2f})' for name in costly),
+            '  false positives by predicted class (SC IoU without them; <= 1.5 / <= 2.5 / more '
+            'voxels from GT): ' + ', '.join(
+                f'{name} {err["fp_by_class"][name]} ({err["SC_IoU_without_fp_of"][name]:.2f}; ' +
+                ' / '.join(str(n) for n in err['fp_by_class_distance'][name].values()) + ')'
+                for name in costly),
             '  false positives at <= 1.5 / <= 2.5 / more voxels from GT: ' +
             ' / '.join(str(bands[b]) for b in OccupancyErrors.DISTANCE_BANDS) +
             f'; camera-visible {err["fp_camera_visible"]}',
@@ -281,6 +330,8 @@ def main(argv=None) -> dict:
         help='tools/make_demo_data.py arguments (default: make demo\'s for the layout: ' +
         '; '.join(f'{k} "{v}"' for k, v in DEMO_DATA_ARGS.items()) + ')')
     parser.add_argument('--no-cameras', action='store_true', help='every image flat grey')
+    parser.add_argument(
+        '--oracle-depth', action='store_true', help='GT depth in place of the depth net\'s')
     parser.add_argument('--inspect', metavar='CLASS', help='where this class goes (see above)')
     parser.add_argument('--out', help='write the scores as JSON')
     parser.add_argument('--cfg-options', nargs='+', action=DictAction, default={})
@@ -312,7 +363,13 @@ def main(argv=None) -> dict:
             cfg.model.occ_head.upsample_factor)
     counts, seen_counts = np.zeros(num_classes, np.int64), np.zeros(num_classes, np.int64)
     errors = None
-    for pred, gt, sample in predictions(cfg, args.checkpoint, args.config):
+    from mmengine.runner import Runner
+    model = test_model(cfg, args.checkpoint, args.config)
+    oracle = OracleDepth(model) if args.oracle_depth else None
+    loader = depth_dataloader(cfg, args.config, 'val') if oracle is not None else \
+        Runner.build_dataloader(
+        cfg.test_dataloader)
+    for pred, gt, sample in predictions(model, loader, oracle):
         seen = match_view(gt, views, sample.metainfo.get('sample_idx'))
         valid = gt != IGNORE_INDEX
         counts += np.bincount(gt[valid], minlength=num_classes)[:num_classes]
@@ -338,6 +395,9 @@ def main(argv=None) -> dict:
     shares = visible_share(seen_counts, counts, meta['classes'])
     results['visible_share'] = shares
     results['sc_errors'] = {p: e.result() for p, e in errors.items()}
+    if oracle is not None:
+        results['oracle_depth'] = dict(feature_pixels=oracle.pixels, replaced=oracle.replaced)
+        print(f'--oracle-depth: GT depth at {oracle.replaced} of {oracle.pixels} feature pixels')
     print(format_report(results, shares))
     print(format_errors(results['sc_errors']))
     if inspector is not None:

@@ -8,6 +8,7 @@ import io
 import json
 import os.path as osp
 import sys
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -134,4 +135,41 @@ def test_occupancy_errors_count_and_place_every_error():
         car=pytest.approx(600 / 9), road=pytest.approx(75.0))
     assert result['fp_by_z'] == [1, 1, 1] and result['fn_by_z'] == [1, 0, 0]
     assert result['fp_by_distance'] == {'<=1.5': 2, '<=2.5': 0, '>2.5': 1}
+    assert result['fp_by_class_distance'] == dict(
+        car={
+            '<=1.5': 0,
+            '<=2.5': 0,
+            '>2.5': 1
+        }, road={
+            '<=1.5': 2,
+            '<=2.5': 0,
+            '>2.5': 0
+        })
     assert result['fp_camera_visible'] == 2 and result['fn_by_class'] == dict(road=1)
+
+
+def test_oracle_depth_replaces_the_depth_where_the_lidar_has_it(tiny_demo_root, checkpoint):
+    options = tiny_test_options(tiny_demo_root)
+    model_run, _ = run([DEMO_CONFIG, checkpoint, '--data-args', TINY_DATA_ARGS, *options])
+    oracle_run, stdout = run(
+        [DEMO_CONFIG, checkpoint, '--data-args', TINY_DATA_ARGS, '--oracle-depth', *options])
+    counts = oracle_run['oracle_depth']
+    assert 0 < counts['replaced'] <= counts['feature_pixels'] and '--oracle-depth' in stdout
+    assert oracle_run['majority'] == model_run['majority']  # the same scenes and GT
+    # the depth net's own output, replaced: one-hot on the GT bin where the patch has depth
+    cfg = _launch.load_config(DEMO_CONFIG, cfg_options(options))
+    model = visibility_metrics.test_model(cfg, checkpoint, DEMO_CONFIG)
+    oracle = visibility_metrics.OracleDepth(model)
+    transformer = model.view_transformer
+    feat_h, feat_w = transformer.feature_size
+    gt_depth = torch.zeros(1, 1, feat_h * transformer.downsample, feat_w * transformer.downsample)
+    gt_depth[0, 0, 0, 0] = transformer.depth_min + 2.5 * transformer.depth_step  # bin 2
+    oracle.set_batch([SimpleNamespace(gt_depth=gt_depth[0])])
+    params = torch.zeros(1, 27)
+    with torch.no_grad():
+        logits, _ = transformer.depth_net(
+            torch.randn(1, cfg.model.view_transformer.in_channels, feat_h, feat_w), params)
+        oracle.handle.remove()
+    probs = logits.softmax(1)
+    assert probs[0, 2, 0, 0] == 1.0 and probs[0, :, 0, 0].sum() == 1.0
+    assert (probs[0, :, 1:, :] < 1.0).all()  # no depth there: the model's own distribution
