@@ -154,7 +154,7 @@ def lift_splat(depth_probs: torch.Tensor, context: torch.Tensor, points: torch.T
     the (M * h * w, C) context, and summed by ``index_add_`` in the order :func:`voxel_pooling`
     sums the whole frustum's: the same voxels and the same sums, bit for bit in float32. The
     backward then touches those points only (measured at the nuScenes demo's size, 12 x 36 x
-    16 x 44 points of 32 channels: forward and backward 2.4x faster than the einsum and
+    16 x 44 points of 32 channels: forward and backward 2.3-2.9x faster than the einsum and
     :func:`voxel_pooling`).
 
     Args:
