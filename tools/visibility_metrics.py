@@ -127,7 +127,7 @@ class OracleDepth:
         return torch.where(valid, oracle, logits), context
 
 
-def test_model(cfg, checkpoint: str, config_path: str):
+def eval_model(cfg, checkpoint: str, config_path: str):
     """The config's model with the checkpoint's weights (strict), in eval mode."""
     from mmdet3d.registry import MODELS
     model = MODELS.build(cfg.model)
@@ -364,7 +364,7 @@ def main(argv=None) -> dict:
     counts, seen_counts = np.zeros(num_classes, np.int64), np.zeros(num_classes, np.int64)
     errors = None
     from mmengine.runner import Runner
-    model = test_model(cfg, args.checkpoint, args.config)
+    model = eval_model(cfg, args.checkpoint, args.config)
     oracle = OracleDepth(model) if args.oracle_depth else None
     loader = depth_dataloader(cfg, args.config, 'val') if oracle is not None else \
         Runner.build_dataloader(

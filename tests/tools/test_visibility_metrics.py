@@ -158,7 +158,7 @@ def test_oracle_depth_replaces_the_depth_where_the_lidar_has_it(tiny_demo_root, 
     assert oracle_run['majority'] == model_run['majority']  # the same scenes and GT
     # the depth net's own output, replaced: one-hot on the GT bin where the patch has depth
     cfg = _launch.load_config(DEMO_CONFIG, cfg_options(options))
-    model = visibility_metrics.test_model(cfg, checkpoint, DEMO_CONFIG)
+    model = visibility_metrics.eval_model(cfg, checkpoint, DEMO_CONFIG)
     oracle = visibility_metrics.OracleDepth(model)
     transformer = model.view_transformer
     feat_h, feat_w = transformer.feature_size

@@ -68,7 +68,7 @@ class StageTimer:
         self.current, self.totals, self.handles = {}, {}, []
         lists = {name for name, m in model.named_modules() if isinstance(m, torch.nn.ModuleList)}
         for name, module in model.named_modules():
-            parent, _, index = name.rpartition('.')
+            parent = name.rpartition('.')[0]
             # the items of a ModuleList at the first two levels (decoder layers) count as one
             if parent in lists and parent.count('.') <= 1:
                 name = f'{parent}.*'

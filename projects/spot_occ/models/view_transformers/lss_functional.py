@@ -131,17 +131,23 @@ def voxel_pooling(points: torch.Tensor, feats: torch.Tensor, point_cloud_range: 
     if points.shape[:2] != feats.shape[:2]:
         raise ValueError(f'lss_functional.py: points {tuple(points.shape)} and feats '
                          f'{tuple(feats.shape)} disagree on (B, P)')
-    batch_size, _, channels = feats.shape
+    batch_size = feats.shape[0]
     x_size, y_size, z_size = (int(s) for s in grid_size)
     indices, inside = voxel_indices(points, point_cloud_range, grid_size)  # (B, P, 3), (B, P)
     batch_idx = torch.arange(batch_size, device=points.device)[:, None].expand_as(inside)
     batch_idx, indices, kept = batch_idx[inside], indices[inside], feats[inside]  # (P', ...)
     shape = (batch_size, x_size, y_size, z_size)
     linear = linear_index((batch_idx, *indices.unbind(1)), shape)  # (P',)
+    return _sum_into_voxels(linear, kept, shape)
+
+
+def _sum_into_voxels(linear: torch.Tensor, feats: torch.Tensor, shape) -> SparseVoxels:
+    """(P', C) point features summed by their (P',) linear voxel ids of ``shape`` (B, X, Y, Z)
+    in point order; the active voxels sorted by id."""
     unique_ids, inverse = torch.unique(linear, return_inverse=True)  # (V,), (P',)
-    pooled = kept.new_zeros(unique_ids.numel(), channels).index_add_(0, inverse, kept)
+    pooled = feats.new_zeros(unique_ids.numel(), feats.shape[1]).index_add_(0, inverse, feats)
     coords = torch.stack(from_linear(unique_ids, shape), dim=1).int()  # (V, 4) [b, x, y, z]
-    return SparseVoxels(coords, pooled, (x_size, y_size, z_size), batch_size)
+    return SparseVoxels(coords, pooled, tuple(shape[1:]), shape[0])
 
 
 def lift_splat(depth_probs: torch.Tensor, context: torch.Tensor, points: torch.Tensor,
@@ -180,7 +186,6 @@ def lift_splat(depth_probs: torch.Tensor, context: torch.Tensor, points: torch.T
     point_rows = inside.view(-1).nonzero().squeeze(1)  # (P',) rows of the flat frustum
     batch_idx = point_rows // num_points
     linear = linear_index((batch_idx, *indices.view(-1, 3)[point_rows].unbind(1)), shape)
-    unique_ids, inverse = torch.unique(linear, return_inverse=True)  # (V,), (P',)
     pixels = feat_h * feat_w
     pixel_rows = point_rows // (num_bins * pixels) * pixels + point_rows % pixels  # (m, i, j)
     rows = context.permute(0, 2, 3, 1).reshape(-1, channels)  # (M * h * w, C)
@@ -188,9 +193,7 @@ def lift_splat(depth_probs: torch.Tensor, context: torch.Tensor, points: torch.T
     # index_put_ of [] indexing sums duplicate rows in a thread-dependent order on CPU
     feats = depth_probs.reshape(-1).index_select(0, point_rows)[:, None] * rows.index_select(
         0, pixel_rows)  # (P', C)
-    pooled = feats.new_zeros(unique_ids.numel(), channels).index_add_(0, inverse, feats)
-    coords = torch.stack(from_linear(unique_ids, shape), dim=1).int()  # (V, 4) [b, x, y, z]
-    return SparseVoxels(coords, pooled, shape[1:], batch_size)
+    return _sum_into_voxels(linear, feats, shape)
 
 
 def camera_params_vector(cam2img: torch.Tensor, cam2lidar: torch.Tensor,
