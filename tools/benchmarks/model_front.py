@@ -4,8 +4,9 @@
         [--device cpu|cuda] [--threads N] [--json PATH]
 
 Stages (forward, no grad, batch 1, 6 cameras at the config's image size, real nuScenes
-calibration): image backbone + neck, LSS depth net, LSS lift (outer product + frustum
-geometry), LSS voxel pooling, sparse encoder, sparse feature pyramid. Times are medians over
+calibration): image backbone + neck, LSS depth net, LSS frustum geometry, LSS lift-splat
+(``lss_functional.lift_splat``, the model's lift and voxel pooling in one), sparse encoder,
+sparse feature pyramid. Times are medians over
 ``--repeats`` after one warm-up; memory is the peak over the stage minus the memory before it
 (CPU: resident set size sampled every 2 ms; CUDA: ``max_memory_allocated``).
 """
@@ -23,7 +24,6 @@ if REPO_ROOT not in sys.path:
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
-from einops import rearrange  # noqa: E402
 from mmengine.config import Config  # noqa: E402
 
 # real nuScenes calibration (MMDetection3D's test fixture, stored with the tests)
@@ -91,7 +91,7 @@ def build_stages(model, img, cameras):
     """Stage name -> callable taking the previous stage's output."""
     from projects.spot_occ.models.view_transformers.lss_functional import (camera_params_vector,
                                                                            frustum_to_lidar,
-                                                                           voxel_pooling)
+                                                                           lift_splat)
     vt = model.view_transformer
 
     def depth_net(feats):
@@ -100,20 +100,17 @@ def build_stages(model, img, cameras):
         logits, context = vt.depth_net(feats.flatten(0, 1), params.flatten(0, 1))
         return logits.softmax(1), context
 
-    def lift(outputs):
-        depth_probs, context = outputs
-        lifted = torch.einsum('mdhw,mchw->mdhwc', depth_probs, context)
-        lifted = rearrange(lifted, '(b n) d h w c -> b (n d h w) c', b=1)
+    def geometry(outputs):
         points = frustum_to_lidar(vt.frustum, cameras['cam2img'], cameras['cam2lidar'],
                                   cameras['img_aug_matrix'], cameras['bda_matrix'])
-        return points.flatten(1, 4), lifted
+        return points.flatten(1, 4), *outputs
 
     return [
         ('image backbone + neck', lambda _: model.extract_img_feat(img)),
         ('lss depth net', depth_net),
-        ('lss lift + geometry', lift),
-        ('lss voxel pooling',
-         lambda pl: voxel_pooling(pl[0], pl[1], vt.point_cloud_range, vt.grid_size)),
+        ('lss geometry', geometry),
+        ('lss lift-splat',
+         lambda pdc: lift_splat(pdc[1], pdc[2], pdc[0], vt.point_cloud_range, vt.grid_size)),
         ('sparse encoder', model.sparse_encoder),
         ('sparse pyramid', model.sparse_pyramid),
     ]
@@ -148,7 +145,7 @@ def run(args) -> dict:
                 if repeat:  # the first pass is a warm-up
                     times[name].append(elapsed)
                     memory[name] = max(memory.get(name, 0), meter.peak)
-                if name == 'lss voxel pooling':
+                if name == 'lss lift-splat':
                     info['active LSS voxels'] = int(value.coords.shape[0])
                 if name == 'sparse pyramid':
                     info['pyramid voxels (coarse to fine, mask features)'] = [
@@ -167,7 +164,7 @@ def run(args) -> dict:
             for k, v in memory.items()
         },
         lss_total_ms=lss,
-        pooling_share_of_lss=medians['lss voxel pooling'] / lss,
+        lift_splat_share_of_lss=medians['lss lift-splat'] / lss,
         **info)
 
 
@@ -182,8 +179,8 @@ def main(argv=None) -> dict:
     result = run(args)
     for name, ms in result['ms'].items():
         print(f'{name:28s} {ms:10.1f} ms   peak +{result["peak_mb"][name]:8.1f} MB')
-    print(f'{"lss total":28s} {result["lss_total_ms"]:10.1f} ms   voxel pooling share '
-          f'{100 * result["pooling_share_of_lss"]:.1f}%')
+    print(f'{"lss total":28s} {result["lss_total_ms"]:10.1f} ms   lift-splat share '
+          f'{100 * result["lift_splat_share_of_lss"]:.1f}%')
     for key in ('active LSS voxels', 'pyramid voxels (coarse to fine, mask features)'):
         print(f'{key}: {result[key]}')
     if args.json:
