@@ -3,10 +3,14 @@
 # camera at 128x416 (features at stride 8) over SemanticKITTI's 51.2 m x 51.2 m, GT
 # 128x128x16 (0.4 m), LSS grid 64x64x8 (0.8 m) = GT / 2, the paper's KITTI factor. The model is
 # the nuScenes demo's (configs/_base_/models/spot_occ_demo.py: ResNet-18 at quarter width in
-# place of EfficientNet-B7, 48-channel pyramid and head, 3 decoder layers, 20 queries) with the
-# KITTI training choices (x/y/z flips); batch 2 (the depth net's BatchNorm of camera parameters
-# needs 2 images). 240 training frames, the nuScenes demo's 40 scenes x 6 cameras in images, and
-# its 1200 iterations: with 40 frames and 600 iterations one camera saw too little (README, Demo).
+# place of EfficientNet-B7, 48-channel pyramid and head, 3 decoder layers, 20 queries); batch 2
+# (the depth net's BatchNorm of camera parameters needs 2 images). 240 training frames, the
+# nuScenes demo's 40 scenes x 6 cameras in images, and its 1200 iterations: with 40 frames and 600
+# iterations one camera saw too little (README, Demo). Of the paper's KITTI x / y / z grid flips
+# only the y (left-right) flip is kept: the demo underfits (its training frames score as its
+# held-out ones), and the x flip (the camera at the far end of the grid, looking back) and the z
+# flip (the ground at the top) are views the camera never has; without them building and car
+# rise from 8.17 / 4.93 to 13.08 / 11.22 IoU (README, Demo, `demo_kitti_xz_off_*`).
 _base_ = [
     './_base_/datasets/kitti_occ.py', './_base_/models/spot_occ_demo.py',
     './_base_/schedules/demo_cpu.py'
@@ -56,13 +60,13 @@ param_scheduler = [
 train_cfg = dict(max_iters=max_iters, val_interval=max_iters)
 default_hooks = dict(checkpoint=dict(interval=max_iters))
 
-# the base pipelines at the demo's sizes
+# the base pipelines at the demo's sizes, the grid flipped left-right only (see the top)
 train_pipeline = _base_.train_pipeline
 test_pipeline = _base_.test_pipeline
 _sizes = dict(
     ImageAugmentation=dict(final_size=input_size),
     LoadOccupancyGT=dict(grid_size=occ_size),
-    BEVAugmentation=dict(point_cloud_range=point_cloud_range),
+    BEVAugmentation=dict(point_cloud_range=point_cloud_range, flip_x_ratio=0.0, flip_z_ratio=0.0),
     LoadDepthFromPoints=dict(min_depth=depth_range[0], max_depth=depth_range[1]))
 for _step in train_pipeline + test_pipeline:
     _step.update(_sizes.get(_step['type'], {}))

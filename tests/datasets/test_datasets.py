@@ -212,6 +212,9 @@ def test_kitti_dataset_scans_labelled_frames(tmp_path):
     test_set = SemanticKittiOccDataset(
         split='test', sequences=['08'], data_root=root, test_mode=True)
     assert len(test_set) == 6 and test_set.get_data_info(3)['occ_path'] is None
+    # --cfg-options "...sequences=['08']" arrives as [8]: the int names the 2-digit directory
+    from_int = SemanticKittiOccDataset(split='test', sequences=[8], data_root=root, test_mode=True)
+    assert from_int.sequences == ('08', ) and len(from_int) == 6
 
 
 def test_kitti_dataset_errors(tmp_path):
@@ -224,3 +227,5 @@ def test_kitti_dataset_errors(tmp_path):
         SemanticKittiOccDataset(split='val', data_root=root)
     with pytest.raises(ValueError, match='split'):
         SemanticKittiOccDataset(split='training', data_root=root)
+    with pytest.raises(ValueError, match='non-negative int, got -1'):
+        SemanticKittiOccDataset(split='val', sequences=[-1], data_root=root)

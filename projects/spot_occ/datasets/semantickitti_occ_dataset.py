@@ -8,7 +8,7 @@ Glossary: N cameras (1).
 """
 import glob
 import os.path as osp
-from typing import Dict, List, Optional, Sequence
+from typing import Dict, List, Optional, Sequence, Union
 
 import numpy as np
 from mmdet3d.registry import DATASETS
@@ -17,6 +17,17 @@ from .base_occ_dataset import BaseOccDataset
 from .calibration_checks import as_matrix, check_intrinsics, check_rigid
 from .class_names import KITTI_OCC_CLASSES, KITTI_SPLITS
 from .io import read_kitti_calib
+
+
+def sequence_name(sequence: Union[str, int]) -> str:
+    """``'08'`` for ``'08'`` or ``8``: ``--cfg-options ...sequences=['08']`` arrives as ``[8]``
+    (mmengine's DictAction parses the digits as an int), and a sequence directory is 2 digits."""
+    if isinstance(sequence, str):
+        return sequence
+    if isinstance(sequence, int) and not isinstance(sequence, bool) and sequence >= 0:
+        return f'{sequence:02d}'
+    raise ValueError(f'SemanticKittiOccDataset: a sequence is a name such as \'08\' or a '
+                     f'non-negative int, got {sequence!r}')
 
 
 def _sequence_frames(data_root: str, sequence: str, with_labels: bool) -> List[str]:
@@ -88,8 +99,8 @@ class SemanticKittiOccDataset(BaseOccDataset):
         data_root (str): the dataset root. Defaults to 'data/semantickitti'.
         ann_file (str): an info pkl from ``tools/create_data.py semantickitti``; '' scans the
             split's sequences on disk. Defaults to ''.
-        sequences (Sequence[str], optional): overrides the split's sequences.
-            Defaults to None.
+        sequences (Sequence[str | int], optional): overrides the split's sequences
+            (an int ``n`` names sequence ``f'{n:02d}'``). Defaults to None.
         **kwargs: the arguments of :class:`BaseOccDataset`.
     """
 
@@ -106,7 +117,9 @@ class SemanticKittiOccDataset(BaseOccDataset):
             raise ValueError(f'SemanticKittiOccDataset: split must be one of '
                              f'{list(KITTI_SPLITS)}, got {split!r}')
         self.split = split
-        self.sequences = tuple(sequences) if sequences is not None else KITTI_SPLITS[split]
+        self.sequences = (
+            tuple(map(sequence_name, sequences))
+            if sequences is not None else KITTI_SPLITS[split])
         super().__init__(ann_file=ann_file, data_root=data_root, **kwargs)
 
     def load_data_list(self) -> List[dict]:
