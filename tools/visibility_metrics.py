@@ -3,7 +3,7 @@ cannot: whether a class is hard for the model or hidden from every camera.
 
     python tools/visibility_metrics.py CONFIG CHECKPOINT [--layout nuscenes|kitti] \
         [--data-args "ARGS OF tools/make_demo_data.py"] [--no-cameras] [--oracle-depth] \
-        [--out f.json] [--cfg-options key=value ...]
+        [--drop-pixels-without-depth] [--out f.json] [--cfg-options key=value ...]
 
 The synthetic world knows which voxels the cameras see: ``SyntheticScene.seen_camera``, every
 voxel a pixel's ray enters up to and including the first solid one. The tool regenerates the
@@ -34,6 +34,10 @@ feature pixel whose patch has LiDAR depth the distribution is one-hot on the bin
 trains (``lss_functional.depth_bin_targets``, the test images with the train pipeline's
 ``LoadDepthFromPoints``); the other pixels keep the model's. It shows what the rest of the
 model makes of exact depth: whether a score is lost to the depth net.
+``--drop-pixels-without-depth`` zeroes the context features of the other pixels (those whose
+patch has no LiDAR return: the sky, and what lies above the LiDAR's field of view), so nothing
+is splatted from them: what the pixels that no depth loss trains put into the grid. The two
+combine.
 
 ``--out`` writes ``{"visible_share": {class: share of its GT voxels seen, null if none},
 "model" and "majority": {"all" | "camera_visible" | "camera_hidden": the keys of
@@ -41,7 +45,9 @@ tools/test.py's metrics.json}}`` and, with ``--inspect``, ``"inspect": {"class",
 "visible_predicted_as" and "hidden_predicted_as" ({predicted class: voxels}), "gt_z" and
 "pred_z" (voxels per z index), "pred_near_gt", "mean_scores" ({class: mean score at its GT
 voxels}), "owner_mask_above_half"}`` and ``"sc_errors": {"model" | "majority":
-OccupancyErrors.result()}`` (atomically).
+OccupancyErrors.result()}``, and with ``--oracle-depth`` (or else ``--drop-pixels-without-depth``)
+``"oracle_depth"`` (``"drop_pixels_without_depth"``): ``{"feature_pixels", "replaced"}``, the
+feature pixels seen and those with LiDAR depth (atomically).
 """
 import argparse
 import json
@@ -101,11 +107,20 @@ def masked_gt(gt: np.ndarray, keep: np.ndarray) -> np.ndarray:
 
 
 class OracleDepth:
-    """``--oracle-depth``: the depth net's logits replaced, at every feature pixel with LiDAR
-    depth, by a one-hot distribution on the GT bin of the batch given to :meth:`set_batch`."""
+    """``--oracle-depth`` / ``--drop-pixels-without-depth``: a forward hook on the depth net
+    that uses the GT depth of the batch given to :meth:`set_batch`.
 
-    def __init__(self, model) -> None:
+    Args:
+        model: the SPOT-Occ model.
+        oracle (bool): at every feature pixel with LiDAR depth, replace the depth net's logits
+            by a one-hot distribution on the GT bin. Defaults to True.
+        drop (bool): at every feature pixel without LiDAR depth, zero the context features,
+            so that nothing is splatted from it. Defaults to False.
+    """
+
+    def __init__(self, model, oracle: bool = True, drop: bool = False) -> None:
         self.transformer = model.view_transformer
+        self.oracle, self.drop = oracle, drop
         self.gt_depth, self.pixels, self.replaced = None, 0, 0
         self.handle = self.transformer.depth_net.register_forward_hook(self._replace)
 
@@ -120,11 +135,15 @@ class OracleDepth:
         bins, valid = depth_bin_targets(
             self.gt_depth.to(logits.device), shape, vt.depth_min, vt.depth_step, vt.downsample)
         bins, valid = bins.view(images, 1, feat_h, feat_w), valid.view(images, 1, feat_h, feat_w)
-        one_hot = torch.arange(num_bins, device=logits.device)[None, :, None, None] == bins
-        oracle = torch.where(one_hot, 0.0, -1e4).to(logits.dtype)  # softmax: exactly one-hot
         self.pixels += valid.numel()
-        self.replaced += int(valid.sum())
-        return torch.where(valid, oracle, logits), context
+        self.replaced += int(valid.sum())  # pixels with depth
+        if self.oracle:
+            one_hot = torch.arange(num_bins, device=logits.device)[None, :, None, None] == bins
+            oracle = torch.where(one_hot, 0.0, -1e4).to(logits.dtype)  # softmax: exactly one-hot
+            logits = torch.where(valid, oracle, logits)
+        if self.drop:
+            context = context * valid.to(context.dtype)
+        return logits, context
 
 
 def eval_model(cfg, checkpoint: str, config_path: str):
@@ -332,6 +351,10 @@ def main(argv=None) -> dict:
     parser.add_argument('--no-cameras', action='store_true', help='every image flat grey')
     parser.add_argument(
         '--oracle-depth', action='store_true', help='GT depth in place of the depth net\'s')
+    parser.add_argument(
+        '--drop-pixels-without-depth',
+        action='store_true',
+        help='zero the context of the feature pixels without LiDAR depth')
     parser.add_argument('--inspect', metavar='CLASS', help='where this class goes (see above)')
     parser.add_argument('--out', help='write the scores as JSON')
     parser.add_argument('--cfg-options', nargs='+', action=DictAction, default={})
@@ -365,7 +388,9 @@ def main(argv=None) -> dict:
     errors = None
     from mmengine.runner import Runner
     model = eval_model(cfg, args.checkpoint, args.config)
-    oracle = OracleDepth(model) if args.oracle_depth else None
+    oracle = None
+    if args.oracle_depth or args.drop_pixels_without_depth:
+        oracle = OracleDepth(model, args.oracle_depth, args.drop_pixels_without_depth)
     loader = depth_dataloader(cfg, args.config, 'val') if oracle is not None else \
         Runner.build_dataloader(
         cfg.test_dataloader)
@@ -396,8 +421,11 @@ def main(argv=None) -> dict:
     results['visible_share'] = shares
     results['sc_errors'] = {p: e.result() for p, e in errors.items()}
     if oracle is not None:
-        results['oracle_depth'] = dict(feature_pixels=oracle.pixels, replaced=oracle.replaced)
-        print(f'--oracle-depth: GT depth at {oracle.replaced} of {oracle.pixels} feature pixels')
+        key = 'oracle_depth' if oracle.oracle else 'drop_pixels_without_depth'
+        results[key] = dict(feature_pixels=oracle.pixels, replaced=oracle.replaced)
+        action = 'GT depth' if oracle.oracle else 'kept'
+        print(f'--{key.replace("_", "-")}: {action} at {oracle.replaced} of {oracle.pixels} '
+              'feature pixels (those with LiDAR depth)')
     print(format_report(results, shares))
     print(format_errors(results['sc_errors']))
     if inspector is not None:

@@ -173,3 +173,30 @@ def test_oracle_depth_replaces_the_depth_where_the_lidar_has_it(tiny_demo_root, 
     probs = logits.softmax(1)
     assert probs[0, 2, 0, 0] == 1.0 and probs[0, :, 0, 0].sum() == 1.0
     assert (probs[0, :, 1:, :] < 1.0).all()  # no depth there: the model's own distribution
+
+
+def test_drop_pixels_without_depth_zeroes_their_context(tiny_demo_root, checkpoint):
+    options = tiny_test_options(tiny_demo_root)
+    dropped, stdout = run([
+        DEMO_CONFIG, checkpoint, '--data-args', TINY_DATA_ARGS, '--drop-pixels-without-depth',
+        *options
+    ])
+    counts = dropped['drop_pixels_without_depth']
+    assert 0 < counts['replaced'] <= counts['feature_pixels'] and 'kept at' in stdout
+    cfg = _launch.load_config(DEMO_CONFIG, cfg_options(options))
+    model = visibility_metrics.eval_model(cfg, checkpoint, DEMO_CONFIG)
+    hook = visibility_metrics.OracleDepth(model, oracle=False, drop=True)
+    transformer = model.view_transformer
+    feat_h, feat_w = transformer.feature_size
+    gt_depth = torch.zeros(1, 1, feat_h * transformer.downsample, feat_w * transformer.downsample)
+    gt_depth[0, 0, 0, 0] = transformer.depth_min + 2.5 * transformer.depth_step
+    hook.set_batch([SimpleNamespace(gt_depth=gt_depth[0])])
+    inputs = torch.randn(1, cfg.model.view_transformer.in_channels, feat_h, feat_w)
+    with torch.no_grad():
+        logits, context = transformer.depth_net(inputs, torch.zeros(1, 27))
+        hook.handle.remove()
+        own_logits, own_context = transformer.depth_net(inputs, torch.zeros(1, 27))
+    assert torch.equal(logits, own_logits)  # the depth stays the model's
+    kept = context[..., 0, 0]  # the one pixel with depth keeps the model's context
+    assert torch.equal(kept, own_context[..., 0, 0]) and kept.abs().sum() > 0
+    assert not context[..., 1:, :].any() and not context[..., 0, 1:].any()  # no depth: zeroed

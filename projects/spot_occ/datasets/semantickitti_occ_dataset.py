@@ -118,8 +118,7 @@ class SemanticKittiOccDataset(BaseOccDataset):
                              f'{list(KITTI_SPLITS)}, got {split!r}')
         self.split = split
         self.sequences = (
-            tuple(map(sequence_name, sequences))
-            if sequences is not None else KITTI_SPLITS[split])
+            tuple(map(sequence_name, sequences)) if sequences is not None else KITTI_SPLITS[split])
         super().__init__(ann_file=ann_file, data_root=data_root, **kwargs)
 
     def load_data_list(self) -> List[dict]:
