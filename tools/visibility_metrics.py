@@ -106,7 +106,7 @@ def masked_gt(gt: np.ndarray, keep: np.ndarray) -> np.ndarray:
     return np.where(keep, gt, IGNORE_INDEX).astype(np.uint8)
 
 
-class OracleDepth:
+class GTDepthHook:
     """``--oracle-depth`` / ``--drop-pixels-without-depth``: a forward hook on the depth net
     that uses the GT depth of the batch given to :meth:`set_batch`.
 
@@ -154,13 +154,13 @@ def eval_model(cfg, checkpoint: str, config_path: str):
     return model.eval()
 
 
-def predictions(model, loader, oracle: Optional[OracleDepth] = None):
+def predictions(model, loader, gt_depth_hook: Optional[GTDepthHook] = None):
     """Yield (pred_occ, gt_occ, data sample) of every test sample, uint8 (X, Y, Z) numpy; with
-    ``oracle`` the model sees each batch's GT depth."""
+    ``gt_depth_hook`` the model sees each batch's GT depth."""
     with torch.no_grad():
         for batch in loader:
-            if oracle is not None:
-                oracle.set_batch(batch['data_samples'])
+            if gt_depth_hook is not None:
+                gt_depth_hook.set_batch(batch['data_samples'])
             for sample in model.test_step(batch):
                 yield (np.asarray(sample.pred_occ.cpu(),
                                   np.uint8), np.asarray(sample.gt_occ.cpu(), np.uint8), sample)
@@ -388,13 +388,14 @@ def main(argv=None) -> dict:
     errors = None
     from mmengine.runner import Runner
     model = eval_model(cfg, args.checkpoint, args.config)
-    oracle = None
+    hook = None
     if args.oracle_depth or args.drop_pixels_without_depth:
-        oracle = OracleDepth(model, args.oracle_depth, args.drop_pixels_without_depth)
-    loader = depth_dataloader(cfg, args.config, 'val') if oracle is not None else \
-        Runner.build_dataloader(
-        cfg.test_dataloader)
-    for pred, gt, sample in predictions(model, loader, oracle):
+        hook = GTDepthHook(model, args.oracle_depth, args.drop_pixels_without_depth)
+    if hook is not None:  # the test images with their LiDAR depth
+        loader = depth_dataloader(cfg, args.config, 'val')
+    else:
+        loader = Runner.build_dataloader(cfg.test_dataloader)
+    for pred, gt, sample in predictions(model, loader, hook):
         seen = match_view(gt, views, sample.metainfo.get('sample_idx'))
         valid = gt != IGNORE_INDEX
         counts += np.bincount(gt[valid], minlength=num_classes)[:num_classes]
@@ -420,11 +421,11 @@ def main(argv=None) -> dict:
     shares = visible_share(seen_counts, counts, meta['classes'])
     results['visible_share'] = shares
     results['sc_errors'] = {p: e.result() for p, e in errors.items()}
-    if oracle is not None:
-        key = 'oracle_depth' if oracle.oracle else 'drop_pixels_without_depth'
-        results[key] = dict(feature_pixels=oracle.pixels, replaced=oracle.replaced)
-        action = 'GT depth' if oracle.oracle else 'kept'
-        print(f'--{key.replace("_", "-")}: {action} at {oracle.replaced} of {oracle.pixels} '
+    if hook is not None:
+        key = 'oracle_depth' if hook.oracle else 'drop_pixels_without_depth'
+        results[key] = dict(feature_pixels=hook.pixels, replaced=hook.replaced)
+        action = 'GT depth' if hook.oracle else 'kept'
+        print(f'--{key.replace("_", "-")}: {action} at {hook.replaced} of {hook.pixels} '
               'feature pixels (those with LiDAR depth)')
     print(format_report(results, shares))
     print(format_errors(results['sc_errors']))
