@@ -1,5 +1,6 @@
 """Data pipeline transforms of SPOT-Occ."""
 from .bev_augmentation import BEVAugmentation
+from .fill_depth_from_occupancy import FillDepthFromOccupancy
 from .flat_images import FlatImages
 from .image_augmentation import ImageAugmentation
 from .load_depth_from_points import LoadDepthFromPoints
@@ -14,5 +15,6 @@ GT_LOADERS = ('LoadOccupancyGT', 'LoadOcc3DOccupancy')
 
 __all__ = [
     'LoadMultiViewImages', 'ImageAugmentation', 'BEVAugmentation', 'LoadOccupancyGT',
-    'LoadOcc3DOccupancy', 'LoadDepthFromPoints', 'PackOccInputs', 'FlatImages', 'GT_LOADERS'
+    'LoadOcc3DOccupancy', 'LoadDepthFromPoints', 'FillDepthFromOccupancy', 'PackOccInputs',
+    'FlatImages', 'GT_LOADERS'
 ]

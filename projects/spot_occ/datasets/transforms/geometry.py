@@ -195,3 +195,67 @@ def depth_map_from_points(points: np.ndarray, lidar2img: np.ndarray, img_aug_mat
     depth_map = np.zeros(height * width, dtype=np.float32)
     depth_map[pixel[first]] = depth[first]
     return depth_map.reshape(height, width)
+
+
+# outcome of a camera ray cast through a GT grid (:func:`occupancy_ray_depths`)
+RAY_HIT, RAY_UNKNOWN, RAY_FREE = 1, 2, 3
+
+
+def occupancy_ray_depths(gt_occ: np.ndarray,
+                         uv: np.ndarray,
+                         lidar2img: np.ndarray,
+                         img_aug_matrix: np.ndarray,
+                         bda_matrix: np.ndarray,
+                         point_cloud_range: Sequence[float],
+                         min_depth: float,
+                         max_depth: float,
+                         ignore_index: int = 255) -> Tuple[np.ndarray, np.ndarray]:
+    """Cast the rays of augmented-image pixels through a GT grid; the depth of the first hit.
+
+    Every ray is sampled from ``min_depth`` to ``max_depth`` (camera depth, metres) at a quarter
+    of the smallest voxel edge along the ray. The first sample in a voxel that is not empty
+    decides: a class label is a hit (``RAY_HIT``, at the sample's depth), ``ignore_index`` is
+    unknown (``RAY_UNKNOWN``, nothing is known of what the ray meets). A ray whose samples all
+    lie in empty voxels or outside the grid is ``RAY_FREE``: nothing the grid scores lies on it.
+
+    Args:
+        gt_occ (np.ndarray): (X, Y, Z) uint8 labels, 0 empty, in the augmented lidar frame.
+        uv (np.ndarray): (R, 2) pixels ``[u', v']`` of the augmented image.
+        lidar2img (np.ndarray): (4, 4) of the original image.
+        img_aug_matrix (np.ndarray): (4, 4).
+        bda_matrix (np.ndarray): (4, 4), lidar -> augmented lidar (the grid's frame).
+        point_cloud_range (Sequence[float]): ``[x0, y0, z0, x1, y1, z1]`` of the grid.
+        min_depth (float): first sample depth (m).
+        max_depth (float): last sample depth (m).
+        ignore_index (int): the unknown label. Defaults to 255.
+
+    Returns:
+        tuple: ``depth`` (R,) float32, the hit depth (0 unless ``RAY_HIT``), and ``outcome``
+        (R,) uint8, one of ``RAY_HIT`` / ``RAY_UNKNOWN`` / ``RAY_FREE``.
+    """
+    grid_shape = np.asarray(gt_occ.shape[:3])
+    low = np.asarray(point_cloud_range[:3], np.float64)
+    voxel = (np.asarray(point_cloud_range[3:], np.float64) - low) / grid_shape
+    ends = [
+        pixels_to_lidar(
+            np.concatenate([uv, np.full((len(uv), 1), d)], 1), lidar2img, img_aug_matrix,
+            bda_matrix) for d in (min_depth, max_depth)
+    ]  # 2 x (R, 3)
+    length = np.linalg.norm(ends[1] - ends[0], axis=1).max(initial=0.0)
+    num_samples = max(2, int(np.ceil(length / (0.25 * voxel.min()))) + 1)
+    frac = np.linspace(0.0, 1.0, num_samples)  # (K,)
+    points = ends[0][:, None] + frac[None, :, None] * (ends[1] - ends[0])[:, None]  # (R, K, 3)
+    index = np.floor((points - low) / voxel).astype(np.int64)  # (R, K, 3)
+    inside = np.all((index >= 0) & (index < grid_shape), axis=-1)  # (R, K)
+    labels = np.zeros(inside.shape, np.int64)
+    labels[inside] = gt_occ[tuple(index[inside].T)]
+    stop = labels != 0  # (R, K): a class or unknown
+    first = stop.argmax(axis=1)  # (R,)
+    stopped = stop[np.arange(len(uv)), first]
+    first_label = labels[np.arange(len(uv)), first]
+    outcome = np.full(len(uv), RAY_FREE, np.uint8)
+    outcome[stopped & (first_label == ignore_index)] = RAY_UNKNOWN
+    hit = stopped & (first_label != ignore_index)
+    outcome[hit] = RAY_HIT
+    depth = np.where(hit, min_depth + frac[first] * (max_depth - min_depth), 0.0)
+    return depth.astype(np.float32), outcome
