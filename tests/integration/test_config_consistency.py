@@ -44,5 +44,15 @@ def test_pipeline_and_model_share_conventions(path):
             assert depth['num_features'] == POINT_FEATURES[dataset_type]
             assert (depth['min_depth'], depth['max_depth']) == (depth_min, depth_max), (
                 'LiDAR depth maps and LSS depth bins cover different ranges')
+        if 'FillDepthFromOccupancy' in steps:
+            fill = steps['FillDepthFromOccupancy']
+            order = [step['type'] for step in cfg[loader].dataset.pipeline]
+            assert order.index('FillDepthFromOccupancy') > max(
+                order.index('LoadDepthFromPoints'), order.index('BEVAugmentation'))
+            np.testing.assert_allclose(fill['point_cloud_range'], pcr)
+            assert fill['downsample'] == view.downsample, 'fills other patches than the loss pools'
+            assert (fill['min_depth'], fill['max_depth']) == (depth_min, depth_max)
+            if fill.get('free_depth') is not None:  # a target the depth loss keeps
+                assert depth_min <= fill['free_depth'] < depth_max
     assert 'LoadDepthFromPoints' in pipeline_steps(cfg, 'train_dataloader')
     assert 'BEVAugmentation' in pipeline_steps(cfg, 'train_dataloader')
