@@ -60,8 +60,7 @@ def test_ray_depths_hit_the_wall_stop_at_unknown_and_pass_free():
     depth, outcome = occupancy_ray_depths(_grid(), uv, _lidar2img(), np.eye(4), np.eye(4), RANGE,
                                           1.0, 30.0)
     assert outcome.tolist() == [RAY_HIT, RAY_HIT, RAY_UNKNOWN, RAY_FREE, RAY_FREE]
-    # samples every quarter voxel along the ray: the hit lies within one step behind the face
-    assert np.all((depth[:2] >= WALL_X) & (depth[:2] < WALL_X + 0.125))
+    np.testing.assert_allclose(depth[:2], WALL_X, rtol=1e-6)  # the depth of the wall's face
     assert np.all(depth[2:] == 0)
 
 
@@ -93,7 +92,7 @@ def test_fill_leaves_lidar_patches_and_fills_one_pixel_of_every_other():
     # the wall's hits are at its face; the depth loss takes every filled patch, the free ones in
     # the last of its 29 one-metre bins
     hits = centre[(centre > 0) & (centre < 29.5)]
-    assert np.all((hits >= WALL_X) & (hits < WALL_X + 0.125))
+    np.testing.assert_allclose(hits, WALL_X, rtol=1e-6)
     bins, valid = depth_bin_targets(
         torch.from_numpy(out['gt_depth'])[None], (1, 1, 29, 4, 8), 1.0, 1.0, 4)
     assert int(valid.sum()) == 32 - counts['unknown']
@@ -137,3 +136,31 @@ def test_fill_errors_name_the_problem():
                 _results())
     with pytest.raises(ValueError, match='min_depth < max_depth'):
         FillDepthFromOccupancy(point_cloud_range=RANGE, downsample=4, min_depth=3., max_depth=2.)
+
+
+def test_ray_depths_agree_with_dense_sampling_on_random_grids():
+    """The voxel walk against 20,000 samples per ray, on random sparse grids and oblique rays."""
+    rng = np.random.default_rng(0)
+    low = np.array(RANGE[:3])
+    for _ in range(3):
+        grid = np.where(rng.random((32, 32, 8)) < 0.01, 13, 0).astype(np.uint8)
+        grid[rng.random(grid.shape) < 0.003] = 255
+        uv = rng.uniform([0, 0], [32, 16], (64, 2))
+        depth, outcome = occupancy_ray_depths(grid, uv, _lidar2img(), np.eye(4), np.eye(4), RANGE,
+                                              1.0, 30.0)
+        samples = np.linspace(1.0, 30.0, 20000)
+        for (u, v), ray_depth, ray_outcome in zip(uv, depth, outcome):
+            points = np.stack([samples, -(u - 15.5) * samples / 20, -(v - 7.5) * samples / 20], 1)
+            index = np.floor((points - low) / 0.5).astype(int)
+            inside = np.all((index >= 0) & (index < grid.shape), axis=1)
+            labels = np.zeros(len(samples), int)
+            labels[inside] = grid[tuple(index[inside].T)]
+            stops = np.flatnonzero(labels)
+            if not len(stops):
+                assert ray_outcome == RAY_FREE
+            elif labels[stops[0]] == 255:
+                assert ray_outcome == RAY_UNKNOWN
+            else:
+                assert ray_outcome == RAY_HIT
+                # the sample lies at most one sample spacing behind the face the walk found
+                assert 0 <= samples[stops[0]] - ray_depth <= samples[1] - samples[0] + 1e-6
