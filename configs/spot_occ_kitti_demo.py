@@ -70,21 +70,6 @@ _sizes = dict(
     LoadDepthFromPoints=dict(min_depth=depth_range[0], max_depth=depth_range[1]))
 for _step in train_pipeline + test_pipeline:
     _step.update(_sizes.get(_step['type'], {}))
-# Depth targets where the LiDAR has none, ray-cast through the GT grid (a departure from the
-# paper's LiDAR-only depth loss; FillDepthFromOccupancy in projects/spot_occ/datasets/transforms).
-# The KITTI LiDAR's top beam is +2 degrees: 38.6% of the demo's feature patches have no LiDAR
-# depth, and those unsupervised pixels made most of the demo's false positives (README, Demo). Of
-# them 41.0% meet an occupied voxel (the depth of the first one), 52.5% only empty ones (the last
-# bin's centre, beyond the grid: splat nothing), 6.5% an unknown one first (no target); 20 of the
-# training frames, augmented.
-train_pipeline.insert([_step['type'] for _step in train_pipeline].index('LoadDepthFromPoints') + 1,
-                      dict(
-                          type='FillDepthFromOccupancy',
-                          point_cloud_range=point_cloud_range,
-                          downsample=image_downsample,
-                          min_depth=depth_range[0],
-                          max_depth=depth_range[1],
-                          free_depth=depth_range[1] - 0.5))
 del _sizes, _step
 _dataset = dict(data_root=data_root)
 train_dataloader = dict(

@@ -8,7 +8,8 @@
 # tools/make_demo_data.py and tools/train.py (training only: schedule, seed, augmentation);
 # DEMO_CFG_OPTIONS="key=value ..." is passed as --cfg-options to every step that builds the config
 # (training, both tests, baselines, pictures), the way to change the demo's model; DEMO_AMP=0/1
-# turns bf16 autocast off/on.
+# turns bf16 autocast off/on; DEMO_CONFIG=configs/X.py trains and scores another config of the
+# layout (a variant of its demo config).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-.venv/bin/python}
@@ -19,6 +20,7 @@ case "$DATASET" in
     occ3d) CONFIG=configs/spot_occ_occ3d_demo.py WORK=work_dirs/demo_occ3d CLASSES="manmade car" ;;
     *) echo "tools/demo.sh: DATASET must be nuscenes, kitti or occ3d, got '$DATASET'" >&2; exit 2 ;;
 esac
+CONFIG=${DEMO_CONFIG:-$CONFIG}  # another config of the same layout (a variant of the demo's)
 DATA=data/demo
 START=$(date +%s)
 # bf16 autocast (tools/train.py --amp) where the CPU has native bf16 (AMX / AVX-512 BF16:

@@ -39,17 +39,19 @@ from _launch import flatten_test_images, insert_after_step, load_config, load_mo
 from mmengine.config import DictAction
 
 from projects.spot_occ.datasets.class_names import IGNORE_INDEX
+from projects.spot_occ.datasets.transforms import GT_LOADERS
 
 BANDS = (0.0, 10.0, 20.0, 40.0, float('inf'))  # GT depth bands (m)
 METRICS = ('pixels', 'bin_accuracy', 'within_1_bin', 'gt_bin_prob', 'median_abs_error_m')
 
 
-def depth_dataloader(cfg, config_path: str, split: str):
+def depth_dataloader(cfg, config_path: str, split: str, fill: bool = True):
     """The ``split`` dataset of ``cfg`` through the test pipeline plus the train pipeline's
-    ``LoadDepthFromPoints`` (after ``ImageAugmentation``), batch 1, in order."""
-    train_steps = [
-        s for s in cfg.train_dataloader.dataset.pipeline if s['type'] == 'LoadDepthFromPoints'
-    ]
+    ``LoadDepthFromPoints`` (after ``ImageAugmentation``), batch 1, in order. With ``fill`` the
+    train pipeline's ``FillDepthFromOccupancy``, where it has one, follows the GT loader: the
+    depth targets are then the ones the depth loss trains."""
+    train_pipeline = cfg.train_dataloader.dataset.pipeline
+    train_steps = [s for s in train_pipeline if s['type'] == 'LoadDepthFromPoints']
     if not train_steps:
         raise SystemExit(f'{config_path}: train_dataloader.dataset.pipeline has no '
                          f'LoadDepthFromPoints step, so the config trains no depth')
@@ -57,11 +59,18 @@ def depth_dataloader(cfg, config_path: str, split: str):
     if split == 'train':
         loader.dataset = copy.deepcopy(cfg.train_dataloader.dataset)
         loader.dataset.pipeline = copy.deepcopy(cfg.test_dataloader.dataset.pipeline)
+    where = f'{config_path}: test_dataloader.dataset.pipeline'
     loader.dataset.pipeline = insert_after_step(
         loader.dataset.pipeline,
         after='ImageAugmentation',
         step=copy.deepcopy(train_steps[0]),
-        where=f'{config_path}: test_dataloader.dataset.pipeline')
+        where=where)
+    fills = [s for s in train_pipeline if s['type'] == 'FillDepthFromOccupancy']
+    if fill and fills:
+        gt_loader = next((s['type'] for s in loader.dataset.pipeline if s['type'] in GT_LOADERS),
+                         GT_LOADERS[0])  # the error names the first when there is none
+        loader.dataset.pipeline = insert_after_step(
+            loader.dataset.pipeline, after=gt_loader, step=copy.deepcopy(fills[0]), where=where)
     loader.batch_size = 1
     loader.sampler = dict(type='DefaultSampler', shuffle=False)
     loader.num_workers = 0
@@ -168,6 +177,10 @@ def main(argv=None) -> dict:
     parser.add_argument('--split', choices=('val', 'train'), default='val')
     parser.add_argument('--max-samples', type=int, help='score the first N samples only')
     parser.add_argument('--no-cameras', action='store_true', help='every image flat grey')
+    parser.add_argument(
+        '--lidar-depth-only',
+        action='store_true',
+        help='score against the LiDAR depth alone, without the config\'s FillDepthFromOccupancy')
     parser.add_argument('--out', help='write the scores as JSON')
     parser.add_argument('--cfg-options', nargs='+', action=DictAction, default={})
     args = parser.parse_args(argv)
@@ -187,7 +200,7 @@ def main(argv=None) -> dict:
     keys = [
         record['pixel'] * num_bins + record['bins'] for record in pixel_records(
             model,
-            depth_dataloader(cfg, args.config, 'train'),
+            depth_dataloader(cfg, args.config, 'train', not args.lidar_depth_only),
             cfg.point_cloud_range,
             run_model=False)
     ]
@@ -198,7 +211,7 @@ def main(argv=None) -> dict:
     prior_bins = counts.view(-1, num_bins).argmax(1)  # (pixels,)
 
     pooled = defaultdict(list)
-    loader = depth_dataloader(cfg, args.config, args.split)
+    loader = depth_dataloader(cfg, args.config, args.split, not args.lidar_depth_only)
     for count, record in enumerate(pixel_records(model, loader, cfg.point_cloud_range)):
         if args.max_samples is not None and count >= args.max_samples:
             break

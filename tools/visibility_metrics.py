@@ -37,7 +37,9 @@ model makes of exact depth: whether a score is lost to the depth net.
 ``--drop-pixels-without-depth`` zeroes the context features of the other pixels (those whose
 patch has no LiDAR return: the sky, and what lies above the LiDAR's field of view), so nothing
 is splatted from them: what the pixels that no depth loss trains put into the grid. The two
-combine.
+combine. Where the config's train pipeline fills depth from the GT grid
+(``FillDepthFromOccupancy``), the test images get the same fill and "depth" above is the
+depth loss's target, LiDAR or filled; ``--lidar-depth-only`` leaves the fill out.
 
 ``--out`` writes ``{"visible_share": {class: share of its GT voxels seen, null if none},
 "model" and "majority": {"all" | "camera_visible" | "camera_hidden": the keys of
@@ -47,7 +49,7 @@ tools/test.py's metrics.json}}`` and, with ``--inspect``, ``"inspect": {"class",
 voxels}), "owner_mask_above_half"}`` and ``"sc_errors": {"model" | "majority":
 OccupancyErrors.result()}``, and with ``--oracle-depth`` (or else ``--drop-pixels-without-depth``)
 ``"oracle_depth"`` (``"drop_pixels_without_depth"``): ``{"feature_pixels", "replaced"}``, the
-feature pixels seen and those with LiDAR depth (atomically).
+feature pixels seen and those with a depth target (atomically).
 """
 import argparse
 import json
@@ -67,10 +69,10 @@ from trivial_baselines import build_metric, metric_scores, occupancy_metric_cfg
 
 from projects.spot_occ.datasets.class_names import IGNORE_INDEX
 from projects.spot_occ.datasets.class_statistics import gt_dataset, gt_grids, majority_grid
+from projects.spot_occ.engine import GTDepthOverride
 from projects.spot_occ.models.layers.sparse_trilinear import (dense_index_grid, interpolate_sparse,
                                                               trilinear_corners)
 from projects.spot_occ.models.losses.point_sampling import gt_voxels_to_grid_points
-from projects.spot_occ.models.view_transformers.lss_functional import depth_bin_targets
 
 # tools/demo.sh's generator arguments for each layout
 DEMO_DATA_ARGS = dict(
@@ -106,46 +108,6 @@ def masked_gt(gt: np.ndarray, keep: np.ndarray) -> np.ndarray:
     return np.where(keep, gt, IGNORE_INDEX).astype(np.uint8)
 
 
-class GTDepthHook:
-    """``--oracle-depth`` / ``--drop-pixels-without-depth``: a forward hook on the depth net
-    that uses the GT depth of the batch given to :meth:`set_batch`.
-
-    Args:
-        model: the SPOT-Occ model.
-        oracle (bool): at every feature pixel with LiDAR depth, replace the depth net's logits
-            by a one-hot distribution on the GT bin. Defaults to True.
-        drop (bool): at every feature pixel without LiDAR depth, zero the context features,
-            so that nothing is splatted from it. Defaults to False.
-    """
-
-    def __init__(self, model, oracle: bool = True, drop: bool = False) -> None:
-        self.transformer = model.view_transformer
-        self.oracle, self.drop = oracle, drop
-        self.gt_depth, self.pixels, self.replaced = None, 0, 0
-        self.handle = self.transformer.depth_net.register_forward_hook(self._replace)
-
-    def set_batch(self, data_samples) -> None:
-        self.gt_depth = torch.stack([sample.gt_depth for sample in data_samples])
-
-    def _replace(self, module, args, output):
-        logits, context = output  # (M, D, h, w), (M, C, h, w)
-        images, num_bins, feat_h, feat_w = logits.shape
-        shape = (*self.gt_depth.shape[:2], num_bins, feat_h, feat_w)
-        vt = self.transformer
-        bins, valid = depth_bin_targets(
-            self.gt_depth.to(logits.device), shape, vt.depth_min, vt.depth_step, vt.downsample)
-        bins, valid = bins.view(images, 1, feat_h, feat_w), valid.view(images, 1, feat_h, feat_w)
-        self.pixels += valid.numel()
-        self.replaced += int(valid.sum())  # pixels with depth
-        if self.oracle:
-            one_hot = torch.arange(num_bins, device=logits.device)[None, :, None, None] == bins
-            oracle = torch.where(one_hot, 0.0, -1e4).to(logits.dtype)  # softmax: exactly one-hot
-            logits = torch.where(valid, oracle, logits)
-        if self.drop:
-            context = context * valid.to(context.dtype)
-        return logits, context
-
-
 def eval_model(cfg, checkpoint: str, config_path: str):
     """The config's model with the checkpoint's weights (strict), in eval mode."""
     from mmdet3d.registry import MODELS
@@ -154,7 +116,7 @@ def eval_model(cfg, checkpoint: str, config_path: str):
     return model.eval()
 
 
-def predictions(model, loader, gt_depth_hook: Optional[GTDepthHook] = None):
+def predictions(model, loader, gt_depth_hook: Optional[GTDepthOverride] = None):
     """Yield (pred_occ, gt_occ, data sample) of every test sample, uint8 (X, Y, Z) numpy; with
     ``gt_depth_hook`` the model sees each batch's GT depth."""
     with torch.no_grad():
@@ -355,6 +317,11 @@ def main(argv=None) -> dict:
         '--drop-pixels-without-depth',
         action='store_true',
         help='zero the context of the feature pixels without LiDAR depth')
+    parser.add_argument(
+        '--lidar-depth-only',
+        action='store_true',
+        help='with the two above: the LiDAR depth alone, without the config\'s '
+        'FillDepthFromOccupancy')
     parser.add_argument('--inspect', metavar='CLASS', help='where this class goes (see above)')
     parser.add_argument('--out', help='write the scores as JSON')
     parser.add_argument('--cfg-options', nargs='+', action=DictAction, default={})
@@ -390,9 +357,9 @@ def main(argv=None) -> dict:
     model = eval_model(cfg, args.checkpoint, args.config)
     hook = None
     if args.oracle_depth or args.drop_pixels_without_depth:
-        hook = GTDepthHook(model, args.oracle_depth, args.drop_pixels_without_depth)
-    if hook is not None:  # the test images with their LiDAR depth
-        loader = depth_dataloader(cfg, args.config, 'val')
+        hook = GTDepthOverride(model, args.oracle_depth, args.drop_pixels_without_depth)
+    if hook is not None:  # the test images with their depth targets
+        loader = depth_dataloader(cfg, args.config, 'val', not args.lidar_depth_only)
     else:
         loader = Runner.build_dataloader(cfg.test_dataloader)
     for pred, gt, sample in predictions(model, loader, hook):
@@ -426,7 +393,7 @@ def main(argv=None) -> dict:
         results[key] = dict(feature_pixels=hook.pixels, replaced=hook.replaced)
         action = 'GT depth' if hook.oracle else 'kept'
         print(f'--{key.replace("_", "-")}: {action} at {hook.replaced} of {hook.pixels} '
-              'feature pixels (those with LiDAR depth)')
+              'feature pixels (those with a depth target)')
     print(format_report(results, shares))
     print(format_errors(results['sc_errors']))
     if inspector is not None:

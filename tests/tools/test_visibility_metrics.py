@@ -16,6 +16,7 @@ import torch
 from mmengine.config import DictAction
 
 from projects.spot_occ.datasets.class_names import IGNORE_INDEX
+from projects.spot_occ.engine import GTDepthOverride
 from tests.conftest import REPO_ROOT
 from tests.tools.test_overfit import tiny_train_options
 
@@ -159,7 +160,7 @@ def test_oracle_depth_replaces_the_depth_where_the_lidar_has_it(tiny_demo_root, 
     # the depth net's own output, replaced: one-hot on the GT bin where the patch has depth
     cfg = _launch.load_config(DEMO_CONFIG, cfg_options(options))
     model = visibility_metrics.eval_model(cfg, checkpoint, DEMO_CONFIG)
-    oracle = visibility_metrics.GTDepthHook(model)
+    oracle = GTDepthOverride(model)
     transformer = model.view_transformer
     feat_h, feat_w = transformer.feature_size
     gt_depth = torch.zeros(1, 1, feat_h * transformer.downsample, feat_w * transformer.downsample)
@@ -185,7 +186,7 @@ def test_drop_pixels_without_depth_zeroes_their_context(tiny_demo_root, checkpoi
     assert 0 < counts['replaced'] <= counts['feature_pixels'] and 'kept at' in stdout
     cfg = _launch.load_config(DEMO_CONFIG, cfg_options(options))
     model = visibility_metrics.eval_model(cfg, checkpoint, DEMO_CONFIG)
-    hook = visibility_metrics.GTDepthHook(model, oracle=False, drop=True)
+    hook = GTDepthOverride(model, oracle=False, drop=True)
     transformer = model.view_transformer
     feat_h, feat_w = transformer.feature_size
     gt_depth = torch.zeros(1, 1, feat_h * transformer.downsample, feat_w * transformer.downsample)

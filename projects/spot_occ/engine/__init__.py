@@ -2,11 +2,12 @@
 from .autocast_optim_wrapper import AutocastOptimWrapper
 from .checkpoint_hook import AtomicCheckpointHook
 from .divergence import DivergenceError, divergence_message, non_finite_terms
+from .gt_depth import GTDepthOverride, OracleDepthTrainingHook
 from .rng_state_hook import RNGStateHook, capture_rng_states, restore_rng_states
 from .skipped_samples_hook import SkippedSamplesHook
 
 __all__ = [
     'AutocastOptimWrapper', 'AtomicCheckpointHook', 'DivergenceError', 'divergence_message',
     'non_finite_terms', 'RNGStateHook', 'capture_rng_states', 'restore_rng_states',
-    'SkippedSamplesHook'
+    'SkippedSamplesHook', 'GTDepthOverride', 'OracleDepthTrainingHook'
 ]
