@@ -1,15 +1,16 @@
 """How well the LSS view transformer's depth net places image features along the camera rays.
 
     python tools/depth_metrics.py CONFIG CHECKPOINT [--split val|train] [--max-samples N] \
-        [--no-cameras] [--out f.json] [--cfg-options key=value ...]
+        [--no-cameras] [--lidar-depth-only] [--out f.json] [--cfg-options key=value ...]
 
 The lift puts the context feature of each image-feature pixel into the voxels along its ray,
 weighted by the predicted depth distribution: where that distribution is wrong or wide, the
 voxels get the features of surfaces that are not there. This tool runs the checkpoint on a split
 (the test pipeline, no augmentation, with the train pipeline's ``LoadDepthFromPoints`` added for
-the LiDAR depth) and scores the depth distributions against the GT bin the depth loss trains
-(``lss_functional.depth_bin_targets``: the nearest LiDAR depth of each feature pixel's patch),
-over every feature pixel with LiDAR depth:
+the LiDAR depth, and its ``FillDepthFromOccupancy`` where it has one, unless
+``--lidar-depth-only``) and scores the depth distributions against the GT bin the depth loss
+trains (``lss_functional.depth_bin_targets``: the nearest depth of each feature pixel's patch),
+over every feature pixel with a depth target:
 
 - ``bin_accuracy``: the most probable bin is the GT bin; ``within_1_bin``: within one bin;
 - ``gt_bin_prob``: the mean probability put on the GT bin (the share of the feature that lands
@@ -46,6 +47,12 @@ METRICS = ('pixels', 'bin_accuracy', 'within_1_bin', 'gt_bin_prob', 'median_abs_
 
 
 def depth_dataloader(cfg, config_path: str, split: str, fill: bool = True):
+    """The dataloader of :func:`depth_loader_cfg`."""
+    from mmengine.runner import Runner
+    return Runner.build_dataloader(depth_loader_cfg(cfg, config_path, split, fill))
+
+
+def depth_loader_cfg(cfg, config_path: str, split: str, fill: bool = True):
     """The ``split`` dataset of ``cfg`` through the test pipeline plus the train pipeline's
     ``LoadDepthFromPoints`` (after ``ImageAugmentation``), batch 1, in order. With ``fill`` the
     train pipeline's ``FillDepthFromOccupancy``, where it has one, follows the GT loader: the
@@ -75,8 +82,7 @@ def depth_dataloader(cfg, config_path: str, split: str, fill: bool = True):
     loader.sampler = dict(type='DefaultSampler', shuffle=False)
     loader.num_workers = 0
     loader.persistent_workers = False
-    from mmengine.runner import Runner
-    return Runner.build_dataloader(loader)
+    return loader
 
 
 def patch_point_labels(samples, gt_depth: torch.Tensor, downsample: int, gt_range) -> torch.Tensor:

@@ -3,7 +3,8 @@ cannot: whether a class is hard for the model or hidden from every camera.
 
     python tools/visibility_metrics.py CONFIG CHECKPOINT [--layout nuscenes|kitti] \
         [--data-args "ARGS OF tools/make_demo_data.py"] [--no-cameras] [--oracle-depth] \
-        [--drop-pixels-without-depth] [--out f.json] [--cfg-options key=value ...]
+        [--drop-pixels-without-depth] [--lidar-depth-only] [--out f.json] \
+        [--cfg-options key=value ...]
 
 The synthetic world knows which voxels the cameras see: ``SyntheticScene.seen_camera``, every
 voxel a pixel's ray enters up to and including the first solid one. The tool regenerates the

@@ -59,3 +59,20 @@ def test_tool_on_a_tiny_world(tiny_demo_root, checkpoint, split, tmp_path):  # n
         assert prior['all']['bin_accuracy'] > 50
     assert 0 <= model['all']['bin_accuracy'] <= 100
     assert 'pixel_prior' in stdout.getvalue() and osp.exists(out)
+
+
+@pytest.mark.parametrize('split', ['val', 'train'])
+def test_depth_targets_follow_the_train_pipeline_fill(split):
+    from mmengine.config import Config
+    cfg = Config.fromfile(osp.join(REPO_ROOT, 'configs', 'spot_occ_kitti_demo_depth_fill.py'))
+    path = 'spot_occ_kitti_demo_depth_fill.py'
+    filled = [s['type'] for s in depth_metrics.depth_loader_cfg(cfg, path, split).dataset.pipeline]
+    assert filled == [
+        'LoadMultiViewImages', 'ImageAugmentation', 'LoadDepthFromPoints', 'LoadOccupancyGT',
+        'FillDepthFromOccupancy', 'PackOccInputs'
+    ]
+    lidar = depth_metrics.depth_loader_cfg(cfg, path, split, fill=False).dataset.pipeline
+    assert [s['type'] for s in lidar] == [t for t in filled if t != 'FillDepthFromOccupancy']
+    plain = Config.fromfile(osp.join(REPO_ROOT, 'configs', 'spot_occ_kitti_demo.py'))
+    pipeline = depth_metrics.depth_loader_cfg(plain, path, split).dataset.pipeline
+    assert 'FillDepthFromOccupancy' not in [s['type'] for s in pipeline]  # nothing to copy

@@ -1,4 +1,5 @@
-"""Pure geometry of the data pipeline: image augmentation matrices, BEV flips, depth maps.
+"""Pure geometry of the data pipeline: image augmentation matrices, BEV flips, depth maps, rays
+cast through the GT grid.
 
 Conventions:
 
@@ -243,8 +244,8 @@ def occupancy_ray_depths(gt_occ: np.ndarray,
         img_aug_matrix (np.ndarray): (4, 4).
         bda_matrix (np.ndarray): (4, 4), lidar -> augmented lidar (the grid's frame).
         point_cloud_range (Sequence[float]): ``[x0, y0, z0, x1, y1, z1]`` of the grid.
-        min_depth (float): first sample depth (m).
-        max_depth (float): last sample depth (m).
+        min_depth (float): camera depth where the rays start (m).
+        max_depth (float): camera depth where they end (m).
         ignore_index (int): the unknown label. Defaults to 255.
 
     Returns:
