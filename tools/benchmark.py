@@ -5,6 +5,7 @@
     python tools/benchmark.py model_front [--device cpu|cuda]   # image / LSS / encoder / pyramid
     python tools/benchmark.py train_step CONFIG [--iters N] [--profile]   # one training iteration
     python tools/benchmark.py occ3d-metric [--device cpu|cuda]   # Occ3D mIoU and RayIoU, 1 sample
+    python tools/benchmark.py pipeline CONFIG [--samples N]   # the data pipeline, step by step
 
 Each mode lives in tools/benchmarks/<mode>.py (``-`` written ``_``) with a ``main(argv)``;
 ``--help`` after the mode lists its options.
@@ -14,7 +15,7 @@ import sys
 
 from _launch import REPO_ROOT  # noqa: F401  (puts the repo root on sys.path)
 
-MODES = ('head', 'model', 'model_front', 'train_step', 'occ3d-metric')
+MODES = ('head', 'model', 'model_front', 'train_step', 'occ3d-metric', 'pipeline')
 
 
 def main(argv=None):
