@@ -21,6 +21,9 @@ from typing import Sequence, Tuple
 import cv2
 import numpy as np
 
+from ..synthetic.primitives import GridSpec
+from ..synthetic.raycast import cast_rays
+
 
 def resize_matrix(src_hw: Tuple[int, int], dst_hw: Tuple[int, int]) -> np.ndarray:
     """(3, 3) pixel map of ``cv2.resize`` from ``src_hw`` to ``dst_hw``.
@@ -198,23 +201,6 @@ def depth_map_from_points(points: np.ndarray, lidar2img: np.ndarray, img_aug_mat
     return depth_map.reshape(height, width)
 
 
-def _box_crossing(start: np.ndarray, direction: np.ndarray, low: np.ndarray,
-                  high: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
-    """Where the segments ``start + t direction``, t in [0, 1], cross the box [low, high).
-
-    Returns:
-        tuple: ``enter``, ``leave`` (R,) the t range inside the box (``leave <= enter`` where
-        a segment misses it).
-    """
-    with np.errstate(divide='ignore', invalid='ignore'):
-        t_low, t_high = (low - start) / direction, (high - start) / direction  # (R, 3) each
-    parallel = direction == 0
-    inside = (start >= low) & (start < high)
-    t_near = np.where(parallel, np.where(inside, -np.inf, np.inf), np.minimum(t_low, t_high))
-    t_far = np.where(parallel, np.where(inside, np.inf, -np.inf), np.maximum(t_low, t_high))
-    return np.maximum(t_near.max(1), 0.0), np.minimum(t_far.min(1), 1.0)
-
-
 # outcome of a camera ray cast through a GT grid (:func:`occupancy_ray_depths`)
 RAY_HIT, RAY_UNKNOWN, RAY_FREE = 1, 2, 3
 
@@ -230,12 +216,12 @@ def occupancy_ray_depths(gt_occ: np.ndarray,
                          ignore_index: int = 255) -> Tuple[np.ndarray, np.ndarray]:
     """Cast the rays of augmented-image pixels through a GT grid; the depth of the first hit.
 
-    Every ray walks, voxel by voxel (Amanatides & Woo), through the grid between ``min_depth``
-    and ``max_depth`` (camera depth, metres). The first voxel that is not empty decides: a
-    class label is a hit (``RAY_HIT``, at the depth where the ray enters that voxel),
-    ``ignore_index`` is unknown (``RAY_UNKNOWN``, nothing is known of what the ray meets). A
-    ray that crosses only empty voxels, or misses the grid, is ``RAY_FREE``: nothing the grid
-    scores lies on it.
+    Every ray walks, voxel by voxel (``synthetic.raycast.cast_rays``, Amanatides & Woo), through
+    the grid between ``min_depth`` and ``max_depth`` (camera depth, metres). The first voxel
+    that is not empty decides: a class label is a hit (``RAY_HIT``, at the depth where the ray
+    enters that voxel), ``ignore_index`` is unknown (``RAY_UNKNOWN``, nothing is known of what
+    the ray meets). A ray that crosses only empty voxels, or misses the grid, is ``RAY_FREE``:
+    nothing the grid scores lies on it.
 
     Args:
         gt_occ (np.ndarray): (X, Y, Z) uint8 labels, 0 empty, in the augmented lidar frame.
@@ -252,42 +238,15 @@ def occupancy_ray_depths(gt_occ: np.ndarray,
         tuple: ``depth`` (R,) float32, the hit depth (0 unless ``RAY_HIT``), and ``outcome``
         (R,) uint8, one of ``RAY_HIT`` / ``RAY_UNKNOWN`` / ``RAY_FREE``.
     """
-    grid_shape = np.asarray(gt_occ.shape[:3])
-    low = np.asarray(point_cloud_range[:3], np.float64)
-    high = np.asarray(point_cloud_range[3:], np.float64)
-    voxel = (high - low) / grid_shape
     start, end = [
         pixels_to_lidar(
             np.concatenate([uv, np.full((len(uv), 1), d)], 1), lidar2img, img_aug_matrix,
             bda_matrix) for d in (min_depth, max_depth)
     ]  # 2 x (R, 3): the ray is start + t (end - start), t in [0, 1]
-    direction = end - start  # (R, 3)
-    enter, leave = _box_crossing(start, direction, low, high)  # (R,) each
-    # Amanatides & Woo's voxel walk, all rays at once: each step enters the next voxel
-    t = enter.copy()  # (R,) where the ray entered its current voxel
-    index = np.clip(
-        np.floor((start + enter[:, None] * direction - low) / voxel).astype(np.int64), 0,
-        grid_shape - 1)  # (R, 3)
-    step = np.sign(direction).astype(np.int64)
-    with np.errstate(divide='ignore'):
-        t_delta = np.abs(voxel / direction)  # (R, 3) t per voxel along each axis, inf if parallel
-    next_face = low + (index + (step > 0)) * voxel  # (R, 3) the next boundary on each axis
-    with np.errstate(divide='ignore', invalid='ignore'):
-        t_next = np.where(step != 0, (next_face - start) / direction, np.inf)  # (R, 3)
+    grid = GridSpec(tuple(float(v) for v in point_cloud_range), gt_occ.shape[:3])
+    hits = cast_rays(gt_occ != 0, grid, start, end - start, t_max=1.0)  # a class or unknown
+    labels = gt_occ[tuple(hits.voxel[hits.hit].T)]
     outcome = np.full(len(uv), RAY_FREE, np.uint8)
-    walking = np.flatnonzero(leave > enter)  # the rays that cross the grid
-    while len(walking):
-        label = gt_occ[tuple(index[walking].T)]
-        stopped = label != 0
-        outcome[walking[stopped]] = np.where(label[stopped] == ignore_index, RAY_UNKNOWN, RAY_HIT)
-        walking = walking[~stopped]
-        axis = t_next[walking].argmin(axis=1)  # the face the ray leaves its voxel through
-        rows = (walking, axis)
-        t[walking] = t_next[rows]
-        index[rows] += step[rows]
-        t_next[rows] += t_delta[rows]
-        inside = (t[walking] < leave[walking]) & (index[rows] >= 0) & (
-            index[rows] < grid_shape[axis])
-        walking = walking[inside]
-    depth = np.where(outcome == RAY_HIT, min_depth + t * (max_depth - min_depth), 0.0)
+    outcome[hits.hit] = np.where(labels == ignore_index, RAY_UNKNOWN, RAY_HIT)
+    depth = np.where(outcome == RAY_HIT, min_depth + hits.t * (max_depth - min_depth), 0.0)
     return depth.astype(np.float32), outcome
