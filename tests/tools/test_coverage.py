@@ -77,6 +77,49 @@ def test_bad_grid_or_label_is_an_error():
         coverage.recall_ceiling(torch.full((4, 4, 4), 7), active, (2, 2, 2), 2, num_classes=4)
 
 
+def test_cell_class_shares_by_hand():
+    """Factor 2: cell (0, 0, 0) holds 4 empty, 2 class-1, 1 class-2 and 1 ignored voxel; a cell
+    of ignored voxels only has no share."""
+    gt = torch.zeros(4, 2, 2, dtype=torch.uint8)
+    gt[0, 0, :] = 1
+    gt[1, 1, 1] = 2
+    gt[1, 1, 0] = 255
+    gt[2:] = 255
+    shares = coverage.cell_class_shares(gt, 2, num_classes=3)  # (K, 2, 1, 1)
+    assert shares.shape == (3, 2, 1, 1)
+    np.testing.assert_allclose(shares[:, 0, 0, 0], [4 / 7, 2 / 7, 1 / 7])
+    assert shares[:, 1].eq(0).all()
+
+
+def wall_scene():
+    """GT 8x8x8 (mask grid 4x4x4, factor 2): ground (class 1) one voxel thick at z = 0, a wall
+    (class 2) one voxel thick at x = 3 standing on it, a car (3) of 2x2x2 voxels across four
+    cells, some ignored."""
+    gt = torch.zeros(8, 8, 8, dtype=torch.uint8)
+    gt[:, :, 0] = 1
+    gt[3, :, 1:6] = 2
+    gt[5:7, 5:7, 1:3] = 3
+    gt[0, 0, 7] = gt[7, 7, 3] = 255
+    return gt
+
+
+def test_fitted_fields_hold_one_voxel_surfaces():
+    """Every surface is one GT voxel thick, half a mask cell: the cells' class shares alone
+    lose them, the fitted fields through the output stage give back every valid voxel; where
+    no cell is active nothing is predicted."""
+    gt = wall_scene()
+    every = torch.nonzero(torch.ones(4, 4, 4)).view(-1, 3)
+    valid = gt != 255
+    fitted = coverage.resolution_ceiling_labels(gt, every, 2, num_classes=4, steps=1000)
+    assert fitted.dtype == torch.uint8 and fitted.shape == gt.shape
+    assert torch.equal(fitted[valid], gt[valid])
+    start = coverage.resolution_ceiling_labels(gt, every, 2, num_classes=4, steps=0)
+    assert int((start[valid] != gt[valid]).sum()) > 50
+    half = every[every[:, 0] < 2]  # cells x = 0, 1 active: GT x <= 3 have activity >= 1/2
+    partial = coverage.resolution_ceiling_labels(gt, half, 2, num_classes=4, steps=1000)
+    assert partial[4:].eq(0).all() and partial[:3, :, 0].eq(1).all()
+
+
 @pytest.fixture(scope='module')
 def demo_root(tmp_path_factory):
     out = str(tmp_path_factory.mktemp('demo'))
@@ -101,9 +144,18 @@ def run(argv, seed):
 @pytest.mark.slow
 def test_demo_coverage_end_to_end(demo_root, tmp_path):
     out = str(tmp_path / 'coverage.json')
-    result, stdout = run([DEMO_CONFIG, '--out', out, *data_options(demo_root)], seed=0)
+    argv = [DEMO_CONFIG, '--out', out, '--resolution-ceiling', '--fit-steps', '50']
+    result, stdout = run(argv + data_options(demo_root), seed=0)
     with open(out) as file:
         assert json.load(file) == result
+    ceiling = result['resolution_ceiling']
+    names = DEMO_CFG.class_names[1:]
+    assert sorted(ceiling) == sorted(['SC_IoU', 'SC_Precision', 'SC_Recall', 'SSC_mIoU'] +
+                                     [f'IoU_{name}' for name in names])
+    assert result['fit_steps'] == 50 and ceiling['SC_IoU'] > 90, ceiling
+    # nothing outside the coverage can be recalled
+    assert ceiling['SC_Recall'] <= 100 * result['ceiling'] + 1e-9
+    assert 'resolution ceiling' in stdout
     assert result['num_samples'] == 1 and result['min_activity'] == 0.5
     expected = np.bincount(read_gt(gt_paths(demo_root, 'val')[0]).reshape(-1), minlength=256)
     expected[0] = 0
@@ -121,6 +173,7 @@ def test_demo_coverage_end_to_end(demo_root, tmp_path):
     again, _ = run([DEMO_CONFIG, *data_options(demo_root)], seed=1)
     for key in ('gt_voxels', 'covered_voxels', 'mask_grid', 'levels'):
         assert again[key] == result[key], key
+    assert again['resolution_ceiling'] is None and again['fit_steps'] is None
     argv = [DEMO_CONFIG, '--split', 'train', '--max-samples', '1', *data_options(demo_root)]
     train, _ = run(argv, seed=0)
     expected = np.bincount(read_gt(gt_paths(demo_root, 'train')[0]).reshape(-1), minlength=256)
