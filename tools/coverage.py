@@ -38,7 +38,7 @@ decodes them; the labels are scored by the config's own ``test_evaluator`` (the 
 reached these fields would score this; where it lies near 100 the mask grid's resolution does
 not bound a score, whatever bounds it lies in what the model learns. (The fit starts from the
 logits of each class's share of its cell: those alone, or every GT voxel given its cell's
-majority class, score far lower, e.g. SC IoU 15.8 and 13.1 on the KITTI demo, because a thin
+majority class, score far lower, e.g. SC IoU 15.65 and 13.13 on the KITTI demo, because a thin
 surface is at most half of a cell; the fit sharpens the fields beyond the cells' shares.)
 """
 import argparse
