@@ -113,7 +113,7 @@ def cell_class_shares(gt: torch.Tensor, factor: int, num_classes: int) -> torch.
     blocks = gt.long().view(X, factor, Y, factor, Z, factor).permute(0, 2, 4, 1, 3, 5)
     blocks = blocks.reshape(X, Y, Z, factor**3)
     valid = blocks != IGNORE_INDEX
-    one_hot = torch.nn.functional.one_hot(blocks.clamp(max=num_classes - 1), num_classes)
+    one_hot = F.one_hot(blocks.clamp(max=num_classes - 1), num_classes)
     counts = (one_hot * valid.unsqueeze(-1)).sum(-2).float()  # (X, Y, Z, K)
     shares = counts / valid.sum(-1, keepdim=True).clamp(min=1)
     return shares.permute(3, 0, 1, 2).contiguous()
