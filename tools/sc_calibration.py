@@ -26,16 +26,17 @@ decision elsewhere): what the model adds to the layout prior, at its own thresho
 best one.
 """
 import argparse
-from typing import Dict, List, Optional, Sequence
+from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 import torch
 from _launch import load_config, load_model_weights  # (puts repo root on path)
 from depth_metrics import depth_dataloader
 from mmengine.config import DictAction
+from trivial_baselines import build_metric, metric_scores, occupancy_metric_cfg
 
 from projects.spot_occ.datasets.class_names import IGNORE_INDEX
-from projects.spot_occ.datasets.class_statistics import gt_grids, majority_grid
+from projects.spot_occ.datasets.class_statistics import gt_dataset, gt_grids, majority_grid
 from projects.spot_occ.engine import GTDepthOverride
 from projects.spot_occ.models.layers.sparse_trilinear import (dense_index_grid, interpolate_sparse,
                                                               trilinear_corners)
@@ -49,8 +50,9 @@ def occupancy_margins(cls_logits: torch.Tensor,
                       coords: torch.Tensor,
                       spatial_shape: Sequence[int],
                       factor: int,
-                      min_activity: float = 0.5) -> torch.Tensor:
-    """(fX fY fZ,) float64 margin of every output voxel (flat, x-major like the GT grid).
+                      min_activity: float = 0.5) -> Tuple[torch.Tensor, torch.Tensor]:
+    """Margin and best non-empty class of every output voxel: (fX fY fZ,) float64 and uint8,
+    flat in the GT grid's C order.
 
     Args:
         cls_logits (torch.Tensor): (Q, K + 1) class logits, "no object" last.
@@ -67,6 +69,7 @@ def occupancy_margins(cls_logits: torch.Tensor,
     index = dense_index_grid(coords.long(), shape)
     total = int(np.prod(out_shape))
     margins = torch.empty(total, dtype=torch.float64)
+    classes = torch.empty(total, dtype=torch.uint8)
     for start in range(0, total, CHUNK):
         voxels = torch.arange(start, min(start + CHUNK, total))
         points = gt_voxels_to_grid_points(voxels, out_shape, factor)
@@ -74,10 +77,13 @@ def occupancy_margins(cls_logits: torch.Tensor,
         rows = index[cells]
         activity = (weights * (rows >= 0)).sum(-1)
         scores = probs.t() @ interpolate_sparse(masks, rows, weights, min_activity).sigmoid()
-        margin = (scores[1:].max(0).values - scores[0]).double()
-        margins[start:start + len(voxels)] = margin.masked_fill(activity < min_activity,
+        best = scores[1:].max(0)
+        margins[start:start +
+                len(voxels)] = (best.values -
+                                scores[0]).double().masked_fill(activity < min_activity,
                                                                 -float('inf'))
-    return margins
+        classes[start:start + len(voxels)] = (best.indices + 1).to(torch.uint8)
+    return margins, classes
 
 
 def sc_scores(margins: np.ndarray, occupied: np.ndarray, threshold: float) -> Dict[str, float]:
@@ -137,12 +143,13 @@ def collect(model,
             loader,
             prior: np.ndarray,
             gt_depth_hook: Optional[GTDepthOverride] = None) -> Dict[str, np.ndarray]:
-    """Over the valid voxels of every test sample: the margins, the GT occupancy, the model's
-    own decision (``pred_occ != 0``, to check the margins against) and the (X, Y, Z) ``prior``
-    grid's occupancy; with ``gt_depth_hook`` the model sees each batch's GT depth."""
+    """Over the valid voxels of every test sample: the margins and best non-empty classes, the
+    GT labels, the model's labels (``pred_occ``, to check the margins against) and the
+    (X, Y, Z) ``prior`` grid's occupancy; with ``gt_depth_hook`` the model sees each batch's
+    GT depth."""
     factor = model.occ_head.upsample_factor
     prior = prior.reshape(-1) != 0
-    columns = dict(margins=[], occupied=[], decided=[], prior=[])
+    columns = dict(margins=[], classes=[], gt=[], pred=[], prior=[])
     with torch.no_grad():
         for batch in loader:
             if gt_depth_hook is not None:
@@ -156,18 +163,27 @@ def collect(model,
                                      f'{prior.size}')
                 valid = gt != IGNORE_INDEX
                 shape = [s // factor for s in sample.gt_occ.shape]
-                margin = occupancy_margins(sample.query_cls, sample.query_masks, sample.mask_coords,
-                                           shape, factor).numpy()
-                columns['margins'].append(margin[valid])
-                columns['occupied'].append(gt[valid] != 0)
-                columns['decided'].append(pred[valid] != 0)
+                margin, classes = occupancy_margins(sample.query_cls, sample.query_masks,
+                                                    sample.mask_coords, shape, factor)
+                columns['margins'].append(margin.numpy()[valid])
+                columns['classes'].append(classes.numpy()[valid])
+                columns['gt'].append(gt[valid])
+                columns['pred'].append(pred[valid])
                 columns['prior'].append(prior[valid])
     return {key: np.concatenate(values) for key, values in columns.items()}
 
 
-def report(data: Dict[str, np.ndarray], threshold: Optional[float] = None) -> dict:
-    """Every row of the table (:func:`format_table`) and the model's curve."""
-    margins, occupied, prior = data['margins'], data['occupied'], data['prior']
+def labels_at(data: Dict[str, np.ndarray], threshold: float) -> np.ndarray:
+    """The output stage's labels with the occupancy decision at ``threshold`` (0: its own)."""
+    return np.where(data['margins'] > threshold, data['classes'], 0).astype(np.uint8)
+
+
+def report(data: Dict[str, np.ndarray],
+           metric_scores_of,
+           threshold: Optional[float] = None) -> dict:
+    """Every row of the table (:func:`format_table`) and the model's curve;
+    ``metric_scores_of(pred, gt)`` scores the labels of a row with the model's own classes."""
+    margins, occupied, prior = data['margins'], data['gt'] != 0, data['prior']
     stacked = beyond_prior(margins, prior)
     rows = dict(
         majority=sc_scores(np.where(prior, 1.0, -1.0), occupied, 0.0),
@@ -175,6 +191,9 @@ def report(data: Dict[str, np.ndarray], threshold: Optional[float] = None) -> di
     if threshold is not None:
         rows['given_threshold'] = sc_scores(margins, occupied, threshold)
     rows['best_threshold'] = sc_scores(margins, occupied, best_threshold(margins, occupied))
+    for row in (rows[key] for key in rows if key != 'majority'):  # the model's own classes
+        row['SSC_mIoU'] = metric_scores_of(labels_at(data, row['threshold']),
+                                           data['gt'])['SSC_mIoU']
     rows['beyond_majority'] = sc_scores(stacked, occupied, 0.0)
     rows['beyond_majority_best'] = sc_scores(stacked, occupied, best_threshold(stacked, occupied))
     missed = occupied & ~prior  # what the prior lacks: the frame's own objects
@@ -183,7 +202,7 @@ def report(data: Dict[str, np.ndarray], threshold: Optional[float] = None) -> di
         occupied=int(occupied.sum()),
         occupied_beyond_majority=int(missed.sum()),
         recalled_beyond_majority=int((missed & (margins > 0)).sum()),
-        disagreements_with_output_stage=int(((margins > 0) != data['decided']).sum()),
+        disagreements_with_output_stage=int((labels_at(data, 0.0) != data['pred']).sum()),
         rows=rows,
         curve=curve_points(margins, occupied))
 
@@ -203,13 +222,14 @@ def format_table(results: dict) -> str:
         f'{results["occupied_beyond_majority"]:,} of them where the majority predictor says '
         f'empty ({results["recalled_beyond_majority"]:,} of those the model marks); the margins '
         f'disagree with the output stage at {results["disagreements_with_output_stage"]} voxels',
-        '| decision | threshold | SC IoU | precision | recall | false pos. | false neg. |',
-        '|---|---|---|---|---|---|---|'
+        '| decision | threshold | SC IoU | precision | recall | false pos. | false neg. | '
+        'SSC mIoU |', '|---|---|---|---|---|---|---|---|'
     ]
     for key, s in results['rows'].items():
+        miou = f'{s["SSC_mIoU"]:.2f}' if 'SSC_mIoU' in s else '-'
         lines.append(f'| {ROW_NAMES[key]} | {s["threshold"]:+.4f} | {s["SC_IoU"]:.2f} | '
                      f'{s["SC_Precision"]:.2f} | {s["SC_Recall"]:.2f} | '
-                     f'{s["false_positives"]:,} | {s["false_negatives"]:,} |')
+                     f'{s["false_positives"]:,} | {s["false_negatives"]:,} | {miou} |')
     lines.append(f'best_threshold {results["rows"]["best_threshold"]["threshold"]:.6f}')
     return '\n'.join(lines)
 
@@ -245,7 +265,18 @@ def main(argv=None) -> dict:
                        GTDepthOverride(model, oracle=True))
     else:
         data = collect(model, Runner.build_dataloader(cfg.test_dataloader), prior)
-    results = dict(oracle_depth=args.oracle_depth, **report(data, args.threshold))
+    metric_cfg = occupancy_metric_cfg(cfg.test_evaluator, args.config)
+    if metric_cfg.get('benchmark', 'ssc') != 'ssc':
+        raise SystemExit(f'{args.config}: tools/sc_calibration.py scores the SSC benchmarks '
+                         f'(nuScenes-Occupancy, SemanticKITTI), not {metric_cfg["benchmark"]}')
+    meta = gt_dataset(cfg.test_dataloader.dataset).metainfo
+
+    def metric_scores_of(pred, gt):
+        metric = build_metric(metric_cfg, meta)
+        metric.process({}, [dict(pred_occ=pred, gt_occ=gt)])
+        return metric_scores(metric)
+
+    results = dict(oracle_depth=args.oracle_depth, **report(data, metric_scores_of, args.threshold))
     print(format_table(results))
     if args.out:
         from projects.spot_occ.atomic_files import write_json

@@ -31,10 +31,12 @@ def test_margins_decide_as_the_output_stage(factor):
     cls_logits = torch.randn(num_queries, num_classes + 1, generator=generator) * 3
     mask_logits = torch.randn(num_queries, len(coords), generator=generator) * 4
     labels = semantic_from_sparse_masks(cls_logits, mask_logits, coords, shape, factor)
-    margins = sc_calibration.occupancy_margins(cls_logits, mask_logits, coords, shape, factor)
+    margins, classes = sc_calibration.occupancy_margins(cls_logits, mask_logits, coords, shape,
+                                                        factor)
     occupied = labels.reshape(-1) != 0
     near_tie = margins.abs() < 1e-4
     assert ((margins > 0) == occupied)[~near_tie].all()
+    assert (classes == labels.reshape(-1))[occupied & ~near_tie].all()  # and their classes
     assert torch.isinf(margins).any() and (margins[torch.isinf(margins)] < 0).all()  # activity
     assert not occupied[torch.isinf(margins)].any()
     assert (margins > 0).any() and (margins < 0).any()
