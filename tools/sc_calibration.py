@@ -71,18 +71,15 @@ def occupancy_margins(cls_logits: torch.Tensor,
     margins = torch.empty(total, dtype=torch.float64)
     classes = torch.empty(total, dtype=torch.uint8)
     for start in range(0, total, CHUNK):
-        voxels = torch.arange(start, min(start + CHUNK, total))
-        points = gt_voxels_to_grid_points(voxels, out_shape, factor)
+        chunk = slice(start, min(start + CHUNK, total))
+        points = gt_voxels_to_grid_points(torch.arange(chunk.start, chunk.stop), out_shape, factor)
         cells, weights = trilinear_corners(points, shape)
         rows = index[cells]
-        activity = (weights * (rows >= 0)).sum(-1)
+        inactive = (weights * (rows >= 0)).sum(-1) < min_activity
         scores = probs.t() @ interpolate_sparse(masks, rows, weights, min_activity).sigmoid()
-        best = scores[1:].max(0)
-        margins[start:start +
-                len(voxels)] = (best.values -
-                                scores[0]).double().masked_fill(activity < min_activity,
-                                                                -float('inf'))
-        classes[start:start + len(voxels)] = (best.indices + 1).to(torch.uint8)
+        best = scores[1:].max(0)  # (K - 1, n) -> the best non-empty class of every voxel
+        margins[chunk] = (best.values - scores[0]).double().masked_fill(inactive, -np.inf)
+        classes[chunk] = (best.indices + 1).to(torch.uint8)
     return margins, classes
 
 
