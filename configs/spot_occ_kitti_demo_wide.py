@@ -2,8 +2,9 @@
 # and a 96-channel pyramid and head (demo 48; 3 heads of 32, the paper's head_dim, and
 # 3 x 32 sine features), everything else the demo's (images, lift, 3 layers, 20 queries, 1200
 # iterations). The demo fits its training frames no better than its held-out ones, while the mask
-# grid holds the GT (README, Demo): this measures what 3D capacity buys. About 3x the demo's
-# step on a 2-core CPU (the step is bound by the dense 3D convolutions on the 64x64x8 grid).
+# grid holds the GT (README, Demo): this measures what 3D capacity buys. About 2.6x the demo's
+# step on a 2-core CPU (3.4 s against 1.3 s per iteration as logged; the dense 3D convolutions
+# on the 64x64x8 grid).
 #   DATASET=kitti DEMO_CONFIG=configs/spot_occ_kitti_demo_wide.py make demo
 _base_ = ['./spot_occ_kitti_demo.py']
 

@@ -249,6 +249,11 @@ def main(argv=None) -> dict:
     args = parser.parse_args(argv)
 
     cfg = load_config(args.config, args.cfg_options)
+    metric_cfg = occupancy_metric_cfg(cfg.test_evaluator, args.config)
+    if metric_cfg.get('benchmark', 'ssc') != 'ssc':  # before any inference
+        raise SystemExit(f'{args.config}: tools/sc_calibration.py scores the SSC benchmarks '
+                         f'(nuScenes-Occupancy, SemanticKITTI), not {metric_cfg["benchmark"]}')
+    meta = gt_dataset(cfg.test_dataloader.dataset).metainfo
     head = cfg.model.occ_head
     head.test_cfg = dict(head.get('test_cfg') or {}, return_query_outputs=True)
     from mmdet3d.registry import MODELS
@@ -262,11 +267,6 @@ def main(argv=None) -> dict:
                        GTDepthOverride(model, oracle=True))
     else:
         data = collect(model, Runner.build_dataloader(cfg.test_dataloader), prior)
-    metric_cfg = occupancy_metric_cfg(cfg.test_evaluator, args.config)
-    if metric_cfg.get('benchmark', 'ssc') != 'ssc':
-        raise SystemExit(f'{args.config}: tools/sc_calibration.py scores the SSC benchmarks '
-                         f'(nuScenes-Occupancy, SemanticKITTI), not {metric_cfg["benchmark"]}')
-    meta = gt_dataset(cfg.test_dataloader.dataset).metainfo
 
     def metric_scores_of(pred, gt):
         metric = build_metric(metric_cfg, meta)
