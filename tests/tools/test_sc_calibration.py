@@ -92,3 +92,9 @@ def test_end_to_end_rows_are_the_metrics(tiny_demo_root, checkpoint, tmp_path): 
     assert 'upper bound' in stdout.getvalue()
     with open(out) as file:
         assert json.load(file) == json.loads(json.dumps(result))
+
+
+def test_occ3d_is_refused_before_any_inference(tmp_path):
+    config = osp.join(REPO_ROOT, 'configs', 'spot_occ_occ3d_demo.py')
+    with pytest.raises(SystemExit, match='scores the SSC benchmarks .* not occ3d'):
+        sc_calibration.main([config, str(tmp_path / 'never_read.pth')])  # no data, no weights
