@@ -12,7 +12,7 @@ from projects.spot_occ.datasets.io import load_v2_info_cameras  # noqa: E402
 from projects.spot_occ.models.view_transformers import LSSViewTransformer  # noqa: E402
 from projects.spot_occ.models.view_transformers.lss_functional import (  # noqa: E402
     camera_params_vector, depth_bin_centres, depth_loss, downsample_depth, frustum_points,
-    frustum_to_lidar, lift_splat, voxel_pooling)
+    frustum_rays, frustum_to_lidar, lift_splat, voxel_pooling)
 from tests.conftest import REAL_SAMPLES  # noqa: E402
 
 NUS_DIR = osp.join(REAL_SAMPLES, 'nuscenes')
@@ -184,7 +184,31 @@ def test_camera_params_vector_layout():
     assert params[0, 0, :4].tolist() == [100., 1., 50., 0.]
 
 
-def tiny_view_transformer():
+def test_frustum_rays_point_along_each_pixel_from_the_camera():
+    cam2img, cam2lidar, _ = nuscenes_cameras()
+    augs = torch.stack([image_aug(0.44, 140.), image_aug(0.5, 180., flip_width=704.)] * 3)
+    bda = torch.diag(torch.tensor([1., -1., 1., 1.], dtype=torch.float64))  # the y flip
+    frustum = frustum_points((256, 704), (16, 44), depth_bin_centres(2., 58., 4.)).double()
+    points = frustum_to_lidar(frustum, cam2img[None], cam2lidar[None], augs[None], bda[None])
+    rays = frustum_rays(points)  # (1, 6, 16, 44, 3)
+    assert rays.shape == (1, 6, 16, 44, 3)
+    torch.testing.assert_close(rays.norm(dim=-1), torch.ones(1, 6, 16, 44, dtype=torch.float64))
+    for cam in range(6):
+        # every bin's point lies on its pixel's ray from the (flipped) camera centre
+        centre = (bda @ cam2lidar[cam])[:3, 3]
+        offsets = points[0, cam] - centre  # (D, h, w, 3)
+        ranges = (offsets * rays[0, cam]).sum(-1, keepdim=True)
+        assert (ranges > 0).all()
+        torch.testing.assert_close(offsets, ranges * rays[0, cam], atol=1e-6, rtol=0)
+    # a horizontally flipped image sees the mirrored pixel's ray
+    flipped = frustum_rays(
+        frustum_to_lidar(frustum, cam2img[None, [0, 0]], cam2lidar[None, [0, 0]],
+                         torch.stack([image_aug(0.5, 180.),
+                                      image_aug(0.5, 180., flip_width=704.)])[None], bda[None]))
+    torch.testing.assert_close(flipped[0, 1], flipped[0, 0].flip(1), atol=1e-3, rtol=0)
+
+
+def tiny_view_transformer(**kwargs):
     return LSSViewTransformer(
         in_channels=8,
         mid_channels=16,
@@ -193,7 +217,8 @@ def tiny_view_transformer():
         downsample=16,
         depth_bins=(2., 58., 8.),
         point_cloud_range=NUS_RANGE,
-        grid_size=(16, 16, 4))
+        grid_size=(16, 16, 4),
+        **kwargs)
 
 
 def test_view_transformer_shapes_and_batch_equivalence():
@@ -218,6 +243,35 @@ def test_view_transformer_shapes_and_batch_equivalence():
     gt_depth = torch.zeros(2, 6, 32, 64)
     gt_depth[:, :, 5, 5] = 10.
     assert model.get_depth_loss(gt_depth, depth_probs) > 0
+
+
+def test_ray_embedding_gives_the_depth_net_each_pixels_ray():
+    torch.manual_seed(0)
+    cam2img, cam2lidar, _ = nuscenes_cameras()
+    cameras = dict(
+        cam2img=cam2img.float()[None],
+        cam2lidar=cam2lidar.float()[None],
+        img_aug_matrix=image_aug(64 / 1600, 0.).float()[None, None].repeat(1, 6, 1, 1),
+        bda_matrix=torch.eye(4)[None])
+    plain = tiny_view_transformer().eval()
+    model = tiny_view_transformer(ray_embedding=True).eval()
+    assert set(plain.state_dict()) < set(model.state_dict())  # off: no new weights
+    seen = []
+    model.depth_net.ray_embed.register_forward_hook(lambda mod, args, out: seen.append(args[0]))
+    feats = torch.randn(1, 6, 8, 2, 4)
+    model(feats, cameras)
+    rays = frustum_rays(
+        frustum_to_lidar(model.frustum, cameras['cam2img'], cameras['cam2lidar'],
+                         cameras['img_aug_matrix'], cameras['bda_matrix']))[0]  # (6, 2, 4, 3)
+    torch.testing.assert_close(seen[0], rays.permute(0, 3, 1, 2))
+    # the same features and camera parameters, the rays mirrored: another depth
+    params = torch.randn(6, 27)
+    depth, context = model.depth_net(feats[0], params, seen[0])
+    depth_mirrored, context_mirrored = model.depth_net(feats[0], params, seen[0].flip(3))
+    assert (depth - depth_mirrored).abs().max() > 1e-3
+    assert (context - context_mirrored).abs().max() > 1e-3
+    with pytest.raises(ValueError, match='ray_embedding'):
+        model.depth_net(feats[0], params)
 
 
 def test_view_transformer_rejects_wrong_feature_size():

@@ -5,8 +5,14 @@ D depth bins, C context channels, (h, w) image feature size.
 
 Differs from BEVDepth's DepthNet in using a plain 3x3 convolution where BEVDepth has a
 deformable one (no CUDA-only op on this path) and mmdet's DetectoRS ASPP.
+
+``ray_embedding`` (ours, off by default, not the paper's): every feature pixel also gets an
+embedding of the unit direction of its ray in the (augmented) lidar frame, added to the reduced
+features. The camera gates see one parameter vector per image; the ray tells each pixel where it
+looks, which with a camera at a fixed height is most of the ground's depth (a flat ground at
+height -h along a ray of elevation component ``r_z < 0`` lies at range ``h / -r_z``).
 """
-from typing import Sequence, Tuple
+from typing import Optional, Sequence, Tuple
 
 import torch
 from mmcv.cnn import ConvModule
@@ -53,6 +59,8 @@ class CameraAwareDepthNet(nn.Module):
         num_res_blocks (int): residual blocks of the depth branch. Defaults to 3.
         aspp_dilations (Sequence[int]): dilations of the ASPP branches, the last one being the
             global-pool branch (must be 1). Defaults to (1, 6, 12, 1).
+        ray_embedding (bool): add a two-layer 1x1 MLP of each pixel's ray direction to the
+            reduced features (module docstring). Defaults to False.
     """
 
     def __init__(self,
@@ -61,7 +69,8 @@ class CameraAwareDepthNet(nn.Module):
                  depth_channels: int,
                  context_channels: int,
                  num_res_blocks: int = 3,
-                 aspp_dilations: Sequence[int] = (1, 6, 12, 1)) -> None:
+                 aspp_dilations: Sequence[int] = (1, 6, 12, 1),
+                 ray_embedding: bool = False) -> None:
         super().__init__()
         norm_cfg = dict(type='BN')
         self.reduce_conv = ConvModule(in_channels, mid_channels, 3, padding=1, norm_cfg=norm_cfg)
@@ -69,6 +78,9 @@ class CameraAwareDepthNet(nn.Module):
         self.depth_gate = CameraGate(mid_channels)
         self.context_gate = CameraGate(mid_channels)
         self.context_conv = nn.Conv2d(mid_channels, context_channels, 1)
+        self.ray_embed = nn.Sequential(
+            nn.Conv2d(3, mid_channels, 1), nn.ReLU(inplace=True),
+            nn.Conv2d(mid_channels, mid_channels, 1)) if ray_embedding else None
         blocks = [BasicBlock(mid_channels, mid_channels) for _ in range(num_res_blocks)]
         self.depth_conv = nn.Sequential(
             *blocks, ASPP(mid_channels, mid_channels, dilations=tuple(aspp_dilations)),
@@ -76,13 +88,17 @@ class CameraAwareDepthNet(nn.Module):
             ConvModule(mid_channels, mid_channels, 3, padding=1, norm_cfg=norm_cfg),
             nn.Conv2d(mid_channels, depth_channels, 1))
 
-    def forward(self, x: torch.Tensor,
-                camera_params: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+    def forward(self,
+                x: torch.Tensor,
+                camera_params: torch.Tensor,
+                rays: Optional[torch.Tensor] = None) -> Tuple[torch.Tensor, torch.Tensor]:
         """Run the net.
 
         Args:
             x (torch.Tensor): (M, C_in, h, w) image features.
             camera_params (torch.Tensor): (M, 27) camera parameters.
+            rays (torch.Tensor, optional): (M, 3, h, w) unit ray directions; required with
+                ``ray_embedding``, ignored without.
 
         Returns:
             tuple[torch.Tensor, torch.Tensor]: (M, D, h, w) depth logits and (M, C, h, w)
@@ -90,6 +106,10 @@ class CameraAwareDepthNet(nn.Module):
         """
         params = self.param_norm(camera_params)
         x = self.reduce_conv(x)  # (M, C_mid, h, w)
+        if self.ray_embed is not None:
+            if rays is None:
+                raise ValueError('camera_aware_depth_net.py: ray_embedding needs the rays')
+            x = x + self.ray_embed(rays)
         context = self.context_conv(self.context_gate(x, params))  # (M, C, h, w)
         depth_logits = self.depth_conv(self.depth_gate(x, params))  # (M, D, h, w)
         return depth_logits, context

@@ -92,6 +92,18 @@ def frustum_to_lidar(frustum: torch.Tensor, cam2img: torch.Tensor, cam2lidar: to
     return points[..., :3]
 
 
+def frustum_rays(points: torch.Tensor) -> torch.Tensor:
+    """Unit direction of every feature pixel's ray, from its nearest to its farthest bin's point.
+
+    Args:
+        points (torch.Tensor): (B, N, D, h, w, 3) from :func:`frustum_to_lidar` (D >= 2).
+
+    Returns:
+        torch.Tensor: (B, N, h, w, 3) in the same (augmented) lidar frame.
+    """
+    return torch.nn.functional.normalize(points[:, :, -1] - points[:, :, 0], dim=-1)
+
+
 def voxel_indices(points: torch.Tensor, point_cloud_range: Sequence[float],
                   grid_size: Sequence[int]) -> Tuple[torch.Tensor, torch.Tensor]:
     """Integer voxel indices of points and whether they fall inside the grid.

@@ -13,7 +13,7 @@ from mmengine.model import BaseModule
 from ..utils.sparse_voxels import SparseVoxels
 from .camera_aware_depth_net import CameraAwareDepthNet
 from .lss_functional import (camera_params_vector, depth_bin_centres, depth_loss, frustum_points,
-                             frustum_to_lidar, lift_splat)
+                             frustum_rays, frustum_to_lidar, lift_splat)
 
 # the per-camera (B, N, 4, 4) matrices the detector stacks from the data samples' metainfo
 CAMERA_KEYS = ('cam2img', 'cam2lidar', 'img_aug_matrix')
@@ -36,6 +36,8 @@ class LSSViewTransformer(BaseModule):
         point_cloud_range (Sequence[float]): [x_min, y_min, z_min, x_max, y_max, z_max].
         grid_size (Sequence[int]): (X, Y, Z) of the LSS grid.
         loss_depth_weight (float): weight of the depth BCE. Defaults to 1.0.
+        ray_embedding (bool): give the depth net each feature pixel's ray direction
+            (``CameraAwareDepthNet``; ours, not the paper's). Defaults to False.
         init_cfg (dict, optional): initialisation config. Defaults to None.
     """
 
@@ -50,6 +52,7 @@ class LSSViewTransformer(BaseModule):
                  point_cloud_range: Sequence[float],
                  grid_size: Sequence[int],
                  loss_depth_weight: float = 1.0,
+                 ray_embedding: bool = False,
                  init_cfg: dict = None) -> None:
         super().__init__(init_cfg=init_cfg)
         image_size = tuple(int(s) for s in image_size)
@@ -67,8 +70,12 @@ class LSSViewTransformer(BaseModule):
         depths = depth_bin_centres(*depth_bins)  # (D,)
         self.register_buffer(
             'frustum', frustum_points(image_size, self.feature_size, depths), persistent=False)
-        self.depth_net = CameraAwareDepthNet(in_channels, mid_channels, depths.numel(),
-                                             context_channels)
+        self.depth_net = CameraAwareDepthNet(
+            in_channels,
+            mid_channels,
+            depths.numel(),
+            context_channels,
+            ray_embedding=ray_embedding)
 
     @property
     def num_depth_bins(self) -> int:
@@ -97,11 +104,14 @@ class LSSViewTransformer(BaseModule):
             raise KeyError(f'lss_view_transformer.py: camera matrices {missing} missing')
         params = camera_params_vector(cameras['cam2img'], cameras['cam2lidar'],
                                       cameras['img_aug_matrix'], cameras['bda_matrix'])
-        depth_logits, context = self.depth_net(img_feats.flatten(0, 1),
-                                               params.flatten(0, 1))  # (M, D, h, w), (M, C, h, w)
-        depth_probs = depth_logits.softmax(dim=1)
         points = frustum_to_lidar(self.frustum, cameras['cam2img'], cameras['cam2lidar'],
                                   cameras['img_aug_matrix'], cameras['bda_matrix'])
+        rays = None
+        if self.depth_net.ray_embed is not None:
+            rays = frustum_rays(points).flatten(0, 1).permute(0, 3, 1, 2)  # (M, 3, h, w)
+        depth_logits, context = self.depth_net(
+            img_feats.flatten(0, 1), params.flatten(0, 1), rays)  # (M, D, h, w), (M, C, h, w)
+        depth_probs = depth_logits.softmax(dim=1)
         points = points.flatten(1, 4)  # (B, N*D*h*w, 3)
         # the frustum features depth x context summed into their voxels, never materialised
         voxels = lift_splat(depth_probs, context, points, self.point_cloud_range, self.grid_size)
