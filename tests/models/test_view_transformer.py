@@ -202,9 +202,10 @@ def test_frustum_rays_point_along_each_pixel_from_the_camera():
         torch.testing.assert_close(offsets, ranges * rays[0, cam], atol=1e-6, rtol=0)
     # a horizontally flipped image sees the mirrored pixel's ray
     flipped = frustum_rays(
-        frustum_to_lidar(frustum, cam2img[None, [0, 0]], cam2lidar[None, [0, 0]],
-                         torch.stack([image_aug(0.5, 180.),
-                                      image_aug(0.5, 180., flip_width=704.)])[None], bda[None]))
+        frustum_to_lidar(
+            frustum, cam2img[None, [0, 0]], cam2lidar[None, [0, 0]],
+            torch.stack([image_aug(0.5, 180.),
+                         image_aug(0.5, 180., flip_width=704.)])[None], bda[None]))
     torch.testing.assert_close(flipped[0, 1], flipped[0, 0].flip(1), atol=1e-3, rtol=0)
 
 

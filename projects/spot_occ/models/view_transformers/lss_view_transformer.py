@@ -109,8 +109,8 @@ class LSSViewTransformer(BaseModule):
         rays = None
         if self.depth_net.ray_embed is not None:
             rays = frustum_rays(points).flatten(0, 1).permute(0, 3, 1, 2)  # (M, 3, h, w)
-        depth_logits, context = self.depth_net(
-            img_feats.flatten(0, 1), params.flatten(0, 1), rays)  # (M, D, h, w), (M, C, h, w)
+        depth_logits, context = self.depth_net(img_feats.flatten(0, 1), params.flatten(0, 1),
+                                               rays)  # (M, D, h, w), (M, C, h, w)
         depth_probs = depth_logits.softmax(dim=1)
         points = points.flatten(1, 4)  # (B, N*D*h*w, 3)
         # the frustum features depth x context summed into their voxels, never materialised
