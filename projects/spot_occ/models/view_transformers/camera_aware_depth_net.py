@@ -78,9 +78,11 @@ class CameraAwareDepthNet(nn.Module):
         self.depth_gate = CameraGate(mid_channels)
         self.context_gate = CameraGate(mid_channels)
         self.context_conv = nn.Conv2d(mid_channels, context_channels, 1)
-        self.ray_embed = nn.Sequential(
-            nn.Conv2d(3, mid_channels, 1), nn.ReLU(
-                inplace=True), nn.Conv2d(mid_channels, mid_channels, 1)) if ray_embedding else None
+        self.ray_embed = None  # (M, 3, h, w) ray directions -> (M, C_mid, h, w)
+        if ray_embedding:
+            self.ray_embed = nn.Sequential(
+                nn.Conv2d(3, mid_channels, 1), nn.ReLU(inplace=True),
+                nn.Conv2d(mid_channels, mid_channels, 1))
         blocks = [BasicBlock(mid_channels, mid_channels) for _ in range(num_res_blocks)]
         self.depth_conv = nn.Sequential(
             *blocks, ASPP(mid_channels, mid_channels, dilations=tuple(aspp_dilations)),
